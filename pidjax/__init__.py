@@ -1,0 +1,44 @@
+"""pidjax: particle impact dampers on a linear primary structure, in JAX.
+
+The everyday API; implementation lives in the private modules. Enable float64
+before use: `jax.config.update("jax_enable_x64", True)`.
+"""
+
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
+
+from ._analysis import decay_time as decay_time
+from ._analysis import hilbert_envelope as hilbert_envelope
+from ._analysis import ps_energy_envelope as ps_energy_envelope
+from ._analysis import rms_bandwidth as rms_bandwidth
+from ._analysis import system_envelope as system_envelope
+from ._analysis import time_bandwidth_product as time_bandwidth_product
+from ._analysis import wavelet_spectrum as wavelet_spectrum
+from ._contact import hertz_contact_time as hertz_contact_time
+from ._contact import hertz_max_overlap as hertz_max_overlap
+from ._contact import normal_force as normal_force
+from ._dynamics import HalfSineShock as HalfSineShock
+from ._dynamics import Model1D as Model1D
+from ._dynamics import Model2D as Model2D
+from ._dynamics import State1D as State1D
+from ._dynamics import State2D as State2D
+from ._dynamics import make_model as make_model
+from ._energy import Ledger as Ledger
+from ._energy import balance_residual as balance_residual
+from ._integrate import SOLVERS as SOLVERS
+from ._integrate import Solution as Solution
+from ._integrate import SolverStats as SolverStats
+from ._integrate import simulate as simulate
+from ._metrics import METRIC_KEYS as METRIC_KEYS
+from ._metrics import metrics as metrics
+from ._scene import Material as Material
+from ._scene import PrimaryStructure as PrimaryStructure
+from ._scene import Scene1D as Scene1D
+from ._scene import Scene2D as Scene2D
+from ._scene import custom_scene as custom_scene
+from ._scene import paper_scene as paper_scene
+
+try:
+    __version__ = _version("pidjax")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0+unknown"

@@ -1,0 +1,129 @@
+"""Contact laws (Eq. 2): Hertz normal force with delta^(1/4) damping, tanh-Coulomb friction.
+
+Pure functions of overlap, overlap rate, slip and material constants. They know
+nothing of geometry (which pairs touch) or of integration.
+
+Normal law (Eq. 2), magnitude along the compression direction:
+
+    N = A delta^(3/2) + gamma delta',   A = (4/3) E_eff sqrt(R_eff),
+    gamma = alpha_n sqrt(m_eff A) delta^(1/4),
+
+for delta > 0 and N = 0 otherwise. The total force is *not* clipped at zero:
+Eq. 2 as printed lets the damping term pull slightly at the very end of a
+restitution (the force still vanishes continuously, as delta^(1/4) delta').
+The energy ledger stays exact because the dissipated power is the damping
+term's own power `gamma delta'^2`.
+
+Restitution. Scaling delta by `(m_eff v^2 / A)^(2/5)` and time by the matching
+Hertz time turns the law into `x'' = -x^(3/2) - alpha_n x^(1/4) x'` with
+`x(0) = 0, x'(0) = 1`: the coefficient of restitution depends on `alpha_n`
+alone, not on impact speed or size. Integrating that equation (scipy, rtol
+1e-12) gives `e = 0.99117` for the paper's `alpha_n = 6.313e-3` between two
+granules. A granule hitting a wall of the identical-granule law (`m_eff = m/2`
+in gamma) but much heavier than the granule sees `alpha_n / sqrt(2)`, hence
+`e = 0.99375`. (`tests/test_contact_physics.py` checks both against simulated
+impacts.)
+
+Every power of delta goes through `_safe_pow`, so gradients stay finite at
+contact onset (delta = 0), where `delta**0.25` has an infinite derivative.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+# Dimensionless Hertz contact time for alpha_n = 0: t_c = HERTZ_TIME * (m_eff^2 /
+# (R_eff E_eff^2 v))^(1/5) (Johnson 1985, Sect. 11.4).
+HERTZ_TIME = 2.8683
+
+
+def _safe_pow(delta: Array, p: float) -> Array:
+    """`delta**p` for delta > 0, else 0, with finite gradients at delta = 0.
+
+    The double-where keeps the untaken branch's gradient finite (a plain
+    `where(delta > 0, delta**p, 0)` gives 0 * inf = NaN at delta = 0).
+    """
+    pos = delta > 0
+    safe = jnp.where(pos, delta, 1.0)
+    return jnp.where(pos, safe**p, 0.0)
+
+
+def hertz_constant(E_eff: ArrayLike, R_eff: ArrayLike) -> Array:
+    """Hertz stiffness `A = (4/3) E_eff sqrt(R_eff)` of Eq. 2 [N/m^(3/2)]."""
+    return (4.0 / 3.0) * E_eff * jnp.sqrt(R_eff)
+
+
+def effective_modulus(E: ArrayLike, nu: ArrayLike) -> Array:
+    """`E_eff` of two bodies of the same material: `E / (2 (1 - nu^2))` [Pa]."""
+    return E / (2.0 * (1.0 - nu**2))
+
+
+class NormalForce(eqx.Module):
+    """Components of the Eq. 2 normal force, all along the compression direction.
+
+    Attributes:
+        total: `A delta^(3/2) + gamma delta'` [N] (zero out of contact).
+        damping: `gamma delta'` [N].
+        elastic_energy: `(2/5) A delta^(5/2)` [J] (Eq. 3).
+        dissipation: dissipated power `gamma delta'^2` [W] (Eq. 5), >= 0.
+    """
+
+    total: Float[Array, "..."]
+    damping: Float[Array, "..."]
+    elastic_energy: Float[Array, "..."]
+    dissipation: Float[Array, "..."]
+
+
+def normal_force(
+    delta: ArrayLike,
+    delta_dot: ArrayLike,
+    A: ArrayLike,
+    m_eff: ArrayLike,
+    alpha_n: ArrayLike,
+) -> NormalForce:
+    """The inelastic Hertz normal force of Eq. 2.
+
+    Args:
+        delta: overlap `R_i + R_j - |u_j - u_i|` [m] (negative: no contact).
+        delta_dot: overlap rate [m/s] (positive while compressing).
+        A: Hertz constant [N/m^(3/2)], see `hertz_constant`.
+        m_eff: effective mass of the damping coefficient [kg].
+        alpha_n: dimensionless damping constant [-].
+
+    Returns:
+        A `NormalForce` with the force [N], its damping part [N], the elastic
+        energy [J] and the dissipated power [W].
+    """
+    d32 = _safe_pow(delta, 1.5)
+    gamma = alpha_n * jnp.sqrt(m_eff * A) * _safe_pow(delta, 0.25)
+    damping = gamma * delta_dot
+    return NormalForce(
+        total=A * d32 + damping,
+        damping=damping,
+        elastic_energy=0.4 * A * d32 * jnp.where(delta > 0, delta, 0.0),
+        dissipation=damping * delta_dot,
+    )
+
+
+def friction_magnitude(
+    N: ArrayLike, slip: ArrayLike, mu: ArrayLike, k_s: ArrayLike
+) -> Array:
+    """Signed tangential force `mu |N| tanh(k_s slip)` of Eq. 2 [N].
+
+    The force on the body whose contact point slips at `slip` [m/s] along the
+    tangent is minus this value times the tangent; its dissipated power is
+    `friction_magnitude * slip` >= 0.
+    """
+    return mu * jnp.abs(N) * jnp.tanh(k_s * slip)
+
+
+def hertz_contact_time(m_eff, R_eff, E_eff, v) -> Array:
+    """Duration of an elastic Hertz impact at approach speed v [s]."""
+    return HERTZ_TIME * (m_eff**2 / (R_eff * E_eff**2 * v)) ** 0.2
+
+
+def hertz_max_overlap(m_eff, R_eff, E_eff, v) -> Array:
+    """Largest overlap of an elastic Hertz impact at approach speed v [m]."""
+    return (15.0 * m_eff * v**2 / (16.0 * E_eff * jnp.sqrt(R_eff))) ** 0.4

@@ -1,0 +1,468 @@
+"""Equations of motion (Eq. 1) of the PS + PID, split into free flight and contact.
+
+The state is a pure pytree: the PS displacement and velocity, the granules'
+lab-frame positions and velocities (and spins in 2D), and the energy-ledger
+channels. A 1D scene's state has no y, no spin and no friction channel.
+
+The vector field is split as `f(t, y) = L y + g(t, y)`:
+
+- `L y`, *free flight*: the PS as an unforced damped linear oscillator and
+  granules in uniform motion. Its flow is known exactly (`free_flow`); the
+  Lawson solver integrates only `g` in the frame that moves with it, so
+  nothing needs integrating between impacts.
+- `g(t, y)`, *interaction*: the shock F(t), the contact forces (Eq. 2) and
+  their reaction F_d on the container, and the ledger rates.
+
+Ledger channels (Eq. 3-6), integrated with the motion so the balance is exact
+to solver accuracy:
+
+- `E_in`: `dE_in/dt = F z'` (input work of the shock).
+- `P_ps`: `dP_ps/dt = (F + F_d) z'`, the work done on the PS by the shock and
+  the PID. By the PS's work-energy theorem `W_PS = P_ps - E_PS`
+  (= int C z'^2 dt); integrating P_ps rather than `C z'^2` keeps this channel
+  constant in free flight, where the Lawson solver takes long steps.
+- `W_vis`: viscous (Eq. 2 damping) dissipation.
+- `W_f`: friction dissipation (2D only).
+
+Walls (SPEC_NOTES §1): a granule-wall contact is a contact with an identical
+granule (R_eff = R/2, m_eff = m/2, same E_eff), the side walls moving with z,
+floor and ceiling fixed in y but moving with z in x.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._contact import (
+    effective_modulus,
+    friction_magnitude,
+    hertz_constant,
+    hertz_max_overlap,
+    normal_force,
+)
+from ._scene import Scene1D, Scene2D
+
+
+class State1D(eqx.Module):
+    """State of a 1D PS + PID (SI units).
+
+    Attributes:
+        z, z_dot: PS displacement [m] and velocity [m/s].
+        pos, vel: granule centres (lab frame) [m] and velocities [m/s], shape (N,).
+        E_in: input work of the shock [J].
+        P_ps: work done on the PS by the shock and the PID [J].
+        W_vis: energy dissipated by contact damping [J].
+    """
+
+    z: Float[Array, ""]
+    z_dot: Float[Array, ""]
+    pos: Float[Array, " granules"]
+    vel: Float[Array, " granules"]
+    E_in: Float[Array, ""]
+    P_ps: Float[Array, ""]
+    W_vis: Float[Array, ""]
+
+
+class State2D(eqx.Module):
+    """State of a 2D PS + PID (SI units).
+
+    Attributes:
+        z, z_dot: PS displacement [m] and velocity [m/s].
+        pos, vel: granule centres (lab frame) [m], velocities [m/s], shape (N, 2).
+        spin: granule angular velocities [rad/s], shape (N,).
+        E_in, P_ps, W_vis: as `State1D` [J].
+        W_f: energy dissipated by friction [J].
+    """
+
+    z: Float[Array, ""]
+    z_dot: Float[Array, ""]
+    pos: Float[Array, "granules 2"]
+    vel: Float[Array, "granules 2"]
+    spin: Float[Array, " granules"]
+    E_in: Float[Array, ""]
+    P_ps: Float[Array, ""]
+    W_vis: Float[Array, ""]
+    W_f: Float[Array, ""]
+
+
+class HalfSineShock(eqx.Module):
+    """The shock `F(t) = F0 sin(pi/t0 min(t, t0))` for t <= t0, zero after [N].
+
+    Attributes:
+        F0: amplitude [N].
+        t0: duration [s].
+    """
+
+    F0: Float[Array, ""]
+    t0: Float[Array, ""]
+
+    def __call__(self, t):
+        """Force at time t [s] -> [N]."""
+        return jnp.where(t < self.t0, self.F0 * jnp.sin(jnp.pi / self.t0 * t), 0.0)
+
+
+def ps_free_flow(z, z_dot, h, m, K, C):
+    """Exact flow of the unforced PS `m z'' + C z' + K z = 0` over time h [s].
+
+    Underdamped (checked when the scene is built). Works for negative h.
+    """
+    beta = C / (2.0 * m)
+    w0sq = K / m
+    wd = jnp.sqrt(w0sq - beta**2)
+    e = jnp.exp(-beta * h)
+    c, s = jnp.cos(wd * h), jnp.sin(wd * h)
+    z1 = e * (z * c + (z_dot + beta * z) / wd * s)
+    v1 = e * (z_dot * c - (w0sq * z + beta * z_dot) / wd * s)
+    return z1, v1
+
+
+def free_flow_state(y, h, m, K, C):
+    """Exact free-flight flow of a state (or a tangent vector: it is linear) over h [s].
+
+    The PS follows the unforced oscillator, granules move uniformly, spins and
+    ledger channels stay constant.
+    """
+    z, v = ps_free_flow(y.z, y.z_dot, h, m, K, C)
+    return eqx.tree_at(lambda s: (s.z, s.z_dot, s.pos), y, (z, v, y.pos + y.vel * h))
+
+
+def _pairs(n: int):
+    i, j = np.triu_indices(n, 1)
+    return jnp.asarray(i, dtype=int), jnp.asarray(j, dtype=int)
+
+
+class _ModelBase(eqx.Module):
+    """What both dimensions share: the PS, the shock, scales and energies."""
+
+    scene: eqx.AbstractVar[Scene1D | Scene2D]
+    shock: eqx.AbstractVar[HalfSineShock]
+
+    @property
+    def total_mass(self):
+        return self.scene.ps.m + jnp.sum(self.scene.masses)
+
+    def velocity_scale(self):
+        """PS velocity after the shock with the granules co-moving [m/s]."""
+        return 2.0 * jnp.abs(self.shock.F0) * self.shock.t0 / (jnp.pi * self.total_mass)
+
+    def length_scale(self):
+        """Length that position errors are measured against [m].
+
+        The largest Hertz overlap of a granule hitting a wall at the velocity
+        scale: errors in position are then errors in overlap, hence in force
+        and elastic energy. Without granules, the PS amplitude.
+        """
+        s = self.scene
+        V = self.velocity_scale()
+        if s.n_granules == 0:
+            return V / jnp.sqrt(s.ps.K / s.ps.m)
+        E_eff = effective_modulus(s.material.E, s.material.nu)
+        return jnp.min(hertz_max_overlap(s.masses, s.radii / 2, E_eff, V))
+
+    def energy_scale(self):
+        """Kinetic energy of the whole system at the velocity scale [J]."""
+        return 0.5 * self.total_mass * self.velocity_scale() ** 2
+
+    def ps_energy(self, y):
+        """`E_PS = m z'^2/2 + K z^2/2` (Eq. 3) [J]."""
+        ps = self.scene.ps
+        return 0.5 * ps.m * y.z_dot**2 + 0.5 * ps.K * y.z**2
+
+    def ps_acceleration_bound(self, y):
+        """Bound on |z''| over any later free flight from y [m/s^2]."""
+        ps = self.scene.ps
+        E = self.ps_energy(y)
+        return ps.K * jnp.sqrt(2 * E / ps.K) + ps.C * jnp.sqrt(2 * E / ps.m)
+
+
+class Model1D(_ModelBase):
+    """Eq. 1 for a 1D scene: granules on x, no friction, no rotation."""
+
+    scene: Scene1D
+    shock: HalfSineShock
+
+    def initial_state(self) -> State1D:
+        s = self.scene
+        zero = jnp.zeros(())
+        return State1D(
+            z=zero, z_dot=zero, pos=s.positions, vel=s.velocities,
+            E_in=zero, P_ps=zero, W_vis=zero,
+        )  # fmt: skip
+
+    def _candidates(self, y: State1D):
+        """Overlaps, overlap rates and constants of every potential contact.
+
+        Order: N left-wall contacts, N right-wall contacts, then the granule
+        pairs i < j. Returns (delta, delta_dot, A, m_eff, R_eff, n) with n the
+        pair normal (+1 when j is right of i).
+        """
+        s = self.scene
+        R, m = s.radii, s.masses
+        E_eff = effective_modulus(s.material.E, s.material.nu)
+        i, j = _pairs(s.n_granules)
+        d_left = R - (y.pos - y.z)
+        d_right = R - (y.z + s.length - y.pos)
+        dx = y.pos[j] - y.pos[i]
+        n = jnp.where(dx >= 0, 1.0, -1.0)
+        d_pair = R[i] + R[j] - jnp.abs(dx)
+        delta = jnp.concatenate([d_left, d_right, d_pair])
+        delta_dot = jnp.concatenate(
+            [-(y.vel - y.z_dot), y.vel - y.z_dot, -(y.vel[j] - y.vel[i]) * n]
+        )
+        R_eff = jnp.concatenate([R / 2, R / 2, R[i] * R[j] / (R[i] + R[j])])
+        m_eff = jnp.concatenate([m / 2, m / 2, m[i] * m[j] / (m[i] + m[j])])
+        A = hertz_constant(E_eff, R_eff)
+        return delta, delta_dot, A, m_eff, R_eff, n
+
+    def contact_gaps(self, y: State1D):
+        """Gaps (negative overlaps) [m] and their rates [m/s] of every candidate."""
+        delta, delta_dot, *_ = self._candidates(y)
+        return -delta, -delta_dot
+
+    def contact_constants(self):
+        """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
+        *_, A, m_eff, R_eff, _ = self._candidates(self.initial_state())
+        E_eff = effective_modulus(self.scene.material.E, self.scene.material.nu)
+        return m_eff, R_eff, jnp.broadcast_to(E_eff, m_eff.shape)
+
+    def gap_acceleration_bound(self, y0, y1, h):
+        """Bound on |gap''| of every candidate over the next step [m/s^2].
+
+        Walls: the PS's free-flight bound plus the PS and granule accelerations
+        seen over the last step (the shock, other contacts). Pairs: the
+        granules' accelerations over the last step.
+        """
+        N = self.scene.n_granules
+        i, j = _pairs(N)
+        acc = jnp.abs(y1.vel - y0.vel) / h
+        acc_ps = jnp.abs(y1.z_dot - y0.z_dot) / h + self.ps_acceleration_bound(y1)
+        wall = acc_ps + acc
+        return 2.0 * jnp.concatenate([wall, wall, acc[i] + acc[j]])
+
+    def linear_part(self, y: State1D) -> State1D:
+        """Free-flight vector field `L y` (used by non-Lawson solvers)."""
+        ps = self.scene.ps
+        zero = jnp.zeros(())
+        return State1D(
+            z=y.z_dot, z_dot=-(ps.K * y.z + ps.C * y.z_dot) / ps.m,
+            pos=y.vel, vel=jnp.zeros_like(y.vel),
+            E_in=zero, P_ps=zero, W_vis=zero,
+        )  # fmt: skip
+
+    def interaction(self, t, y: State1D) -> State1D:
+        """Shock, contact forces and ledger rates `g(t, y)`."""
+        s = self.scene
+        N = s.n_granules
+        delta, delta_dot, A, m_eff, _, n = self._candidates(y)
+        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        f_left, f_right, f_pair = nf.total[:N], nf.total[N : 2 * N], nf.total[2 * N :]
+        i, j = _pairs(N)
+        force = f_left - f_right
+        force = force.at[i].add(-f_pair * n).at[j].add(f_pair * n)
+        F_d = jnp.sum(f_right - f_left)  # reaction of the granules on the walls
+        F = self.shock(t)
+        zero = jnp.zeros(())
+        return State1D(
+            z=zero, z_dot=(F + F_d) / s.ps.m,
+            pos=jnp.zeros_like(y.pos), vel=force / s.masses,
+            E_in=F * y.z_dot, P_ps=(F + F_d) * y.z_dot,
+            W_vis=jnp.sum(nf.dissipation),
+        )  # fmt: skip
+
+    def pid_energy(self, y: State1D):
+        """`E_PID`: kinetic plus elastic energy of the granules (Eq. 3) [J]."""
+        s = self.scene
+        delta, delta_dot, A, m_eff, _, _ = self._candidates(y)
+        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        return 0.5 * jnp.sum(s.masses * y.vel**2) + jnp.sum(nf.elastic_energy)
+
+    def overlaps(self, y: State1D):
+        """Overlap of every candidate contact [m] (negative: gap)."""
+        return self._candidates(y)[0]
+
+    def momentum(self, y: State1D):
+        """x-momentum of PS + granules [kg m/s]."""
+        return self.scene.ps.m * y.z_dot + jnp.sum(self.scene.masses * y.vel)
+
+    def error_scales(self) -> State1D:
+        """Per-channel absolute scales of the error norm (SI)."""
+        L, V, E = self.length_scale(), self.velocity_scale(), self.energy_scale()
+        N = self.scene.n_granules
+        return State1D(
+            z=L, z_dot=V, pos=jnp.full((N,), L), vel=jnp.full((N,), V),
+            E_in=E, P_ps=E, W_vis=E,
+        )  # fmt: skip
+
+
+# 2D walls, in the order of `Model2D._candidates`: outward normal (from the
+# granule to the wall) and tangent t = perp(n) = (-n_y, n_x).
+_WALL_NORMALS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+_WALL_TANGENTS = np.stack([-_WALL_NORMALS[:, 1], _WALL_NORMALS[:, 0]], axis=1)
+
+
+class Model2D(_ModelBase):
+    """Eq. 1 for a 2D scene: translation in the plane, spin, tanh-Coulomb friction."""
+
+    scene: Scene2D
+    shock: HalfSineShock
+
+    def initial_state(self) -> State2D:
+        s = self.scene
+        zero = jnp.zeros(())
+        return State2D(
+            z=zero, z_dot=zero, pos=s.positions, vel=s.velocities, spin=s.spins,
+            E_in=zero, P_ps=zero, W_vis=zero, W_f=zero,
+        )  # fmt: skip
+
+    @property
+    def inertia(self):
+        """Moments of inertia `(2/5) m R^2` [kg m^2]."""
+        return 0.4 * self.scene.masses * self.scene.radii**2
+
+    def _candidates(self, y: State2D):
+        """Every potential contact: 4 walls x N granules (left, right, floor,
+        ceiling; wall-major), then the pairs i < j.
+
+        Returns (delta, delta_dot, slip, normal (C, 2), tangent (C, 2),
+        A, m_eff, R_eff), normals pointing from the (first) granule to the
+        other body, slip the tangential velocity of the granule's contact point
+        relative to the other body's (Eq. 2).
+        """
+        s = self.scene
+        R, m = s.radii, s.masses
+        d1, d2 = s.size[0], s.size[1]
+        N = s.n_granules
+        E_eff = effective_modulus(s.material.E, s.material.nu)
+        px, py = y.pos[:, 0], y.pos[:, 1]
+        rel = y.vel - jnp.stack([y.z_dot, 0.0])  # velocity relative to the walls
+        dist = jnp.stack([px - y.z, y.z + d1 - px, py, d2 - py])  # (4, N)
+        normals = jnp.asarray(_WALL_NORMALS)
+        tangents = jnp.asarray(_WALL_TANGENTS)
+        # d(dist)/dt = -n . rel, so delta' = n . rel.
+        w_delta_dot = normals @ rel.T  # (4, N)
+        w_slip = tangents @ rel.T + R * y.spin  # wall spin is zero
+        i, j = _pairs(N)
+        d = y.pos[j] - y.pos[i]
+        r = jnp.sqrt(jnp.sum(d**2, axis=-1))
+        n_p = d / jnp.where(r > 0, r, 1.0)[:, None]
+        t_p = jnp.stack([-n_p[:, 1], n_p[:, 0]], axis=-1)
+        rel_p = y.vel[i] - y.vel[j]
+        delta = jnp.concatenate([(R - dist).reshape(-1), R[i] + R[j] - r])
+        delta_dot = jnp.concatenate(
+            [w_delta_dot.reshape(-1), jnp.sum(rel_p * n_p, axis=-1)]
+        )
+        slip = jnp.concatenate(
+            [
+                w_slip.reshape(-1),
+                jnp.sum(rel_p * t_p, axis=-1) + R[i] * y.spin[i] + R[j] * y.spin[j],
+            ]
+        )
+        normal = jnp.concatenate([jnp.repeat(normals, N, axis=0), n_p])
+        tangent = jnp.concatenate([jnp.repeat(tangents, N, axis=0), t_p])
+        R_eff = jnp.concatenate([jnp.tile(R / 2, 4), R[i] * R[j] / (R[i] + R[j])])
+        m_eff = jnp.concatenate([jnp.tile(m / 2, 4), m[i] * m[j] / (m[i] + m[j])])
+        A = hertz_constant(E_eff, R_eff)
+        return delta, delta_dot, slip, normal, tangent, A, m_eff, R_eff
+
+    def contact_gaps(self, y: State2D):
+        """Gaps (negative overlaps) [m] and their rates [m/s] of every candidate."""
+        delta, delta_dot, *_ = self._candidates(y)
+        return -delta, -delta_dot
+
+    def contact_constants(self):
+        """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
+        *_, m_eff, R_eff = self._candidates(self.initial_state())
+        E_eff = effective_modulus(self.scene.material.E, self.scene.material.nu)
+        return m_eff, R_eff, jnp.broadcast_to(E_eff, m_eff.shape)
+
+    def gap_acceleration_bound(self, y0, y1, h):
+        """Bound on |gap''| of every candidate over the next step [m/s^2].
+
+        As `Model1D.gap_acceleration_bound`; for granule pairs in 2D the
+        curvature of uniform relative motion only opens the gap (the distance
+        is convex in time), so only the accelerations count.
+        """
+        N = self.scene.n_granules
+        i, j = _pairs(N)
+        acc = jnp.sqrt(jnp.sum((y1.vel - y0.vel) ** 2, axis=-1)) / h
+        acc_ps = jnp.abs(y1.z_dot - y0.z_dot) / h + self.ps_acceleration_bound(y1)
+        wall_x = acc_ps + acc
+        walls = jnp.concatenate([wall_x, wall_x, acc, acc])
+        return 2.0 * jnp.concatenate([walls, acc[i] + acc[j]])
+
+    def linear_part(self, y: State2D) -> State2D:
+        """Free-flight vector field `L y` (used by non-Lawson solvers)."""
+        ps = self.scene.ps
+        zero = jnp.zeros(())
+        return State2D(
+            z=y.z_dot, z_dot=-(ps.K * y.z + ps.C * y.z_dot) / ps.m,
+            pos=y.vel, vel=jnp.zeros_like(y.vel), spin=jnp.zeros_like(y.spin),
+            E_in=zero, P_ps=zero, W_vis=zero, W_f=zero,
+        )  # fmt: skip
+
+    def interaction(self, t, y: State2D) -> State2D:
+        """Shock, contact forces with friction, torques and ledger rates."""
+        s = self.scene
+        N = s.n_granules
+        R = s.radii
+        delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self._candidates(y)
+        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        fr = friction_magnitude(nf.total, slip, s.material.mu, s.material.k_s)
+        # Force on the first body of each contact: -N n - f t (Eq. 2).
+        force_c = -nf.total[:, None] * normal - fr[:, None] * tangent
+        n_w = 4 * N
+        force_w = force_c[:n_w].reshape(4, N, 2)
+        i, j = _pairs(N)
+        force = jnp.sum(force_w, axis=0)
+        force = force.at[i].add(force_c[n_w:]).at[j].add(-force_c[n_w:])
+        torque = -R * jnp.sum(fr[:n_w].reshape(4, N), axis=0)
+        torque = torque.at[i].add(-R[i] * fr[n_w:]).at[j].add(-R[j] * fr[n_w:])
+        F_d = -jnp.sum(force_w[..., 0])  # x-reaction of the granules on the walls
+        F = self.shock(t)
+        zero = jnp.zeros(())
+        return State2D(
+            z=zero, z_dot=(F + F_d) / s.ps.m,
+            pos=jnp.zeros_like(y.pos), vel=force / s.masses[:, None],
+            spin=torque / self.inertia,
+            E_in=F * y.z_dot, P_ps=(F + F_d) * y.z_dot,
+            W_vis=jnp.sum(nf.dissipation), W_f=jnp.sum(fr * slip),
+        )  # fmt: skip
+
+    def pid_energy(self, y: State2D):
+        """`E_PID`: kinetic, rotational and elastic energy of the granules [J]."""
+        s = self.scene
+        delta, delta_dot, _, _, _, A, m_eff, _ = self._candidates(y)
+        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        kin = 0.5 * jnp.sum(s.masses[:, None] * y.vel**2)
+        rot = 0.5 * jnp.sum(self.inertia * y.spin**2)
+        return kin + rot + jnp.sum(nf.elastic_energy)
+
+    def overlaps(self, y: State2D):
+        """Overlap of every candidate contact [m] (negative: gap)."""
+        return self._candidates(y)[0]
+
+    def momentum(self, y: State2D):
+        """x-momentum of PS + granules [kg m/s]."""
+        return self.scene.ps.m * y.z_dot + jnp.sum(self.scene.masses * y.vel[:, 0])
+
+    def error_scales(self) -> State2D:
+        """Per-channel absolute scales of the error norm (SI)."""
+        s = self.scene
+        L, V, E = self.length_scale(), self.velocity_scale(), self.energy_scale()
+        N = s.n_granules
+        return State2D(
+            z=L, z_dot=V, pos=jnp.full((N, 2), L), vel=jnp.full((N, 2), V),
+            spin=V / s.radii, E_in=E, P_ps=E, W_vis=E, W_f=E,
+        )  # fmt: skip
+
+
+def make_model(scene, shock: HalfSineShock):
+    """The model for a scene's type: `Model1D` or `Model2D`."""
+    if isinstance(scene, Scene1D):
+        return Model1D(scene=scene, shock=shock)
+    if isinstance(scene, Scene2D):
+        return Model2D(scene=scene, shock=shock)
+    raise TypeError(f"scene must be a Scene1D or Scene2D, got {type(scene).__name__}")

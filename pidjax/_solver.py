@@ -1,0 +1,150 @@
+"""Lawson Dormand-Prince 5(4): an exponential RK solver that flies free exactly.
+
+Between impacts the PS is a damped linear oscillator and every granule moves
+uniformly, so the flow of the free part `L y` of the vector field is known in
+closed form (`pidjax._dynamics.free_flow_state`). The Lawson transformation
+integrates only the interaction `g(t, y)` (shock and contact forces) in the
+frame carried by that flow: with `c(tau) = Phi_{-tau} y(t_n + tau)`,
+
+    c' = Phi_{-tau} g(t_n + tau, Phi_tau c),
+
+solved over each step by the Dormand-Prince 5(4) tableau, then mapped back by
+`Phi_h`. In free flight `g = 0`, the stages vanish, the error estimate is
+exactly zero and the step is limited only by the contact-aware controller.
+The dense output is Dopri5's fourth-order polynomial in the moving frame, mapped
+by the exact flow, so it too is exact in free flight.
+
+The vector field term passed to `diffeqsolve` is the interaction `g`; `args`
+is the model (`Model1D` / `Model2D`), which supplies the PS constants.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+
+from ._dynamics import free_flow_state
+
+# Dormand-Prince 5(4) (as diffrax's Dopri5).
+_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+)
+_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)
+_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
+_B_ERR = (
+    35 / 384 - 1951 / 21600,
+    0.0,
+    500 / 1113 - 22642 / 50085,
+    125 / 192 - 451 / 720,
+    -2187 / 6784 - -12231 / 42400,
+    11 / 84 - 649 / 6300,
+    -1.0 / 60.0,
+)
+_C_MID = np.array(
+    [
+        6025192743 / 30085553152 / 2,
+        0,
+        51252292925 / 65400821598 / 2,
+        -2691868925 / 45128329728 / 2,
+        187940372067 / 1594534317056 / 2,
+        -1776094331 / 19743644256 / 2,
+        11237099 / 235043384 / 2,
+    ]
+)
+
+
+def _lincomb(base, h, coeffs, ks):
+    """`base + h * sum(c * k)` over pytrees, skipping zero coefficients."""
+    terms = [(c, k) for c, k in zip(coeffs, ks) if c != 0.0]
+
+    def leaf(b, *kl):
+        acc = b
+        for (c, _), k in zip(terms, kl):
+            acc = acc + (h * c) * k
+        return acc
+
+    return jtu.tree_map(leaf, base, *[k for _, k in terms])
+
+
+class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
+    """Dense output of `LawsonDopri5`: the Dopri5 quartic in the moving frame."""
+
+    t0: jax.Array
+    t1: jax.Array
+    coeffs: object  # pytree of (5, ...) polynomial coefficients in the moving frame
+    ps: tuple  # (m, K, C) of the PS, for the exact free flow
+
+    def __init__(self, *, t0, t1, y0, y1, k, ps):
+        def calc(_y0, _y1, _k):
+            _ymid = _y0 + jnp.tensordot(jnp.asarray(_C_MID, _k.dtype), _k, axes=1)
+            _f0, _f1 = _k[0], _k[-1]
+            _a = 2 * (_f1 - _f0) - 8 * (_y1 + _y0) + 16 * _ymid
+            _b = 5 * _f0 - 3 * _f1 + 18 * _y0 + 14 * _y1 - 32 * _ymid
+            _c = _f1 - 4 * _f0 - 11 * _y0 - 5 * _y1 + 16 * _ymid
+            return jnp.stack([_a, _b, _c, _f0, _y0])
+
+        self.t0 = t0
+        self.t1 = t1
+        self.coeffs = jtu.tree_map(calc, y0, y1, k)
+        self.ps = ps
+
+    def evaluate(self, t0, t1=None, left=True):
+        del left
+        if t1 is not None:
+            return jtu.tree_map(lambda a, b: b - a, self.evaluate(t0), self.evaluate(t1))
+        h = self.t1 - self.t0
+        theta = jnp.where(h > 0, (t0 - self.t0) / jnp.where(h > 0, h, 1.0), 0.0)
+        c = jtu.tree_map(lambda co: jnp.polyval(co, theta), self.coeffs)
+        return free_flow_state(c, t0 - self.t0, *self.ps)
+
+
+class LawsonDopri5(diffrax.AbstractAdaptiveSolver):
+    """Lawson (integrating-factor) Dormand-Prince 5(4) for `y' = L y + g(t, y)`.
+
+    `L y` is the free flight of the PS + PID, integrated exactly; the term
+    given to `diffeqsolve` must be `ODETerm(g)` with `args` the model. FSAL:
+    the interaction at the end of an accepted step is reused.
+    """
+
+    term_structure: ClassVar = diffrax.ODETerm
+    interpolation_cls: ClassVar[Callable[..., LawsonInterpolation]] = LawsonInterpolation
+
+    def order(self, terms):
+        return 5
+
+    def init(self, terms, t0, t1, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        ps = (args.scene.ps.m, args.scene.ps.K, args.scene.ps.C)
+        h = t1 - t0
+        g = lambda t, y: terms.vf(t, y, args)  # noqa: E731
+        g0 = jax.lax.cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
+        ks = [g0]
+        for a_row, c in zip(_A[1:], _C[1:]):
+            stage = free_flow_state(_lincomb(y0, h, a_row, ks), c * h, *ps)
+            ks.append(free_flow_state(g(t0 + c * h, stage), -c * h, *ps))
+        c1 = _lincomb(y0, h, _B, ks)
+        y1 = free_flow_state(c1, h, *ps)
+        g1 = g(t1, y1)
+        ks.append(free_flow_state(g1, -h, *ps))
+        zero = jtu.tree_map(jnp.zeros_like, y0)
+        err = free_flow_state(_lincomb(zero, h, _B_ERR, ks), h, *ps)
+        k = jtu.tree_map(lambda *kl: h * jnp.stack(kl), *ks)
+        dense_info = dict(y0=y0, y1=c1, k=k, ps=ps)
+        return y1, err, dense_info, g1, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        lin = args.linear_part(y0)
+        return jtu.tree_map(jnp.add, lin, terms.vf(t0, y0, args))

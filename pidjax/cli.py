@@ -1,0 +1,121 @@
+"""Command line: `pidjax run ...` simulates one paper scene and prints its measures.
+
+Exit codes: 0 success; 2 bad input (one line on stderr naming the argument);
+3 the solve failed (step limit, smallest step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # float64 on CPU (see README)
+
+
+def _run_parser(sub):
+    p = sub.add_parser(
+        "run",
+        help="simulate one paper scene and print its measures",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--granules", type=int, default=1, help="0, 1, 2 (1D), 3, 5, 8 (2D)")
+    p.add_argument("--config", type=int, default=1, help="initial topology")
+    p.add_argument("--F0", type=float, default=5e3, help="shock amplitude [N]")
+    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
+    p.add_argument("--t0", type=float, default=1e-3, help="shock duration [s]")
+    p.add_argument("--d0", type=float, default=None, help="clearance [m] (paper's)")
+    p.add_argument("--dv", type=float, default=None, help="ceiling gap [m] (2D)")
+    p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
+    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
+    p.add_argument("--solver", default="lawson5", help="lawson5, dopri5, tsit5, dopri8")
+    p.add_argument("--envelope", default="energy", help="PS envelope: energy or hilbert")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", default=None, help="write the three-panel figure here")
+    return p
+
+
+def _cmd_run(args) -> int:
+    import pidjax
+    from pidjax._integrate import result_name
+
+    scene = pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
+    t = time.perf_counter()
+    sol = pidjax.simulate(
+        scene,
+        F0=args.F0,
+        t_end=args.t_end,
+        t0=args.t0,
+        fs=args.fs,
+        tol=args.tol,
+        solver=args.solver,
+        throw=False,
+    )
+    m = {k: float(v) for k, v in pidjax.metrics(sol, envelope=args.envelope).items()}
+    wall = time.perf_counter() - t
+    ok = bool(sol.ok)
+    out = {
+        "granules": args.granules,
+        "config": args.config,
+        "F0": args.F0,
+        "t_end": args.t_end,
+        "ok": ok,
+        "result": result_name(sol.stats.result),
+        **m,
+        "wall_time_s": wall,
+    }
+    if args.plot:
+        from .plotting import time_history
+
+        time_history(
+            sol,
+            path=args.plot,
+            title=f"{args.granules} granule(s), config {args.config}, F0 = {args.F0:g} N",
+        )
+        out["plot"] = args.plot
+    if args.json:
+        print(json.dumps(out))
+    else:
+        units = {
+            "bandwidth_ps": "rad/s", "bandwidth_sys": "rad/s", "decay_time_ps": "s",
+            "decay_time_sys": "s", "r_pid": "%", "r_ps": "%", "E_in": "J",
+            "wall_time_s": "s",
+        }  # fmt: skip
+        for k, v in out.items():
+            if isinstance(v, float):
+                print(f"{k:>16s} = {v:.6g} {units.get(k, '')}".rstrip())
+            else:
+                print(f"{k:>16s} = {v}")
+    if not ok:
+        print(
+            f"pidjax: the solve failed ({result_name(sol.stats.result)})", file=sys.stderr
+        )
+        return 3
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pidjax",
+        description="Particle impact dampers on a linear primary structure (SI units).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    _run_parser(sub).set_defaults(func=_cmd_run)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the `pidjax` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:
+        print(f"pidjax: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
