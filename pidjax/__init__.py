@@ -14,6 +14,9 @@ from ._analysis import rms_bandwidth as rms_bandwidth
 from ._analysis import system_envelope as system_envelope
 from ._analysis import time_bandwidth_product as time_bandwidth_product
 from ._analysis import wavelet_spectrum as wavelet_spectrum
+from ._batch import metrics_ensemble as metrics_ensemble
+from ._batch import run_lanes as run_lanes
+from ._batch import stack_scenes as stack_scenes
 from ._contact import hertz_contact_time as hertz_contact_time
 from ._contact import hertz_max_overlap as hertz_max_overlap
 from ._contact import normal_force as normal_force
@@ -37,6 +40,7 @@ from ._scene import Scene1D as Scene1D
 from ._scene import Scene2D as Scene2D
 from ._scene import custom_scene as custom_scene
 from ._scene import paper_scene as paper_scene
+from ._sweep import sweep as sweep
 
 try:
     __version__ = _version("pidjax")

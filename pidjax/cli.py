@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 
@@ -97,6 +98,99 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x.strip()]
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def _sweep_parser(sub):
+    p = sub.add_parser(
+        "sweep",
+        help="run a study over configs, F0, clearances and ensemble members",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--granules", type=int, default=1, help="0, 1, 2, 3, 5, 8")
+    p.add_argument("--configs", type=_ints, default=[1], help="comma list, e.g. 1,2,3")
+    p.add_argument(
+        "--F0", type=_floats, default=[10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4],
+        help="comma list of shock amplitudes [N]",
+    )  # fmt: skip
+    p.add_argument("--d0", type=_floats, default=None, help="comma list of clearances [m]")
+    p.add_argument(
+        "--dv", type=_floats, default=None, help="comma list of ceiling gaps [m]"
+    )
+    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
+    p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
+    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
+    p.add_argument("--ensemble", type=int, default=1, help="members per lane")
+    p.add_argument("--scale", type=float, default=1e-10, help="relative F0 perturbation")
+    p.add_argument("--mode", default="map", help="map (per-device loops) or vmap")
+    p.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk")
+    p.add_argument("--out", required=True, help="output directory (resumable)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    return p
+
+
+def sweep_scenes(granules, configs, d0s, dvs):
+    """The (coords, scene) list of a CLI sweep: configs x d0 x dv."""
+    import pidjax
+
+    entries = []
+    for c in configs:
+        for d0 in d0s or [None]:
+            for dv in dvs or [None]:
+                coords = {"config": c, "label": f"config {c}"}
+                if d0 is not None:
+                    coords["d0"] = d0
+                    coords["label"] += f", d0={d0:g} m"
+                if dv is not None:
+                    coords["dv"] = dv
+                    coords["label"] += f", dv={dv:g} m"
+                entries.append((coords, pidjax.paper_scene(granules, c, d0=d0, dv=dv)))
+    return entries
+
+
+def _cmd_sweep(args) -> int:
+    import numpy as np
+
+    import pidjax
+
+    entries = sweep_scenes(args.granules, args.configs, args.d0, args.dv)
+    ds = pidjax.sweep(
+        entries,
+        args.F0,
+        ensemble=args.ensemble,
+        scale=args.scale,
+        out=args.out,
+        chunk_size=args.chunk_size,
+        t_end=args.t_end,
+        fs=args.fs,
+        tol=args.tol,
+        mode=args.mode,
+    )
+    n_failed = int((~ds["ok"].values).sum())
+    summary = {
+        "out": str(Path(args.out) / "sweep.nc"),
+        "lanes": int(ds["ok"].size),
+        "failed": n_failed,
+        "wall_time_s": float(ds.attrs["wall_time_s"]),
+        "max_energy_residual": float(np.nanmax(ds["energy_residual"].values)),
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        table = ds["bandwidth_ps_mean"].to_pandas() if hasattr(ds, "to_pandas") else None
+        for k, v in summary.items():
+            print(f"{k:>20s} = {v}")
+        if table is not None:
+            print("bandwidth_ps [rad/s] (scene x F0):")
+            print(table.to_string())
+    return 0 if n_failed == 0 else 3
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pidjax",
@@ -104,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _run_parser(sub).set_defaults(func=_cmd_run)
+    _sweep_parser(sub).set_defaults(func=_cmd_sweep)
     return parser
 
 

@@ -1,0 +1,209 @@
+"""Batched runs: many lanes (scenes x F0 x ensemble members) in one compilation.
+
+A *lane* is one simulation: a scene (any layout of one scene kind: same
+dimension and granule count) and one F0. Lanes are stacked into one pytree and
+run by a single jitted function that returns only the measures of
+`pidjax.metrics` (lean output: no time series leave the device).
+
+Two batching modes (`mode=`):
+
+- `"map"` (default on CPU): each device runs its lanes one after another in
+  its own loop (`lax.map`), and lanes are sharded across devices with
+  `shard_map`. A lane costs its own steps only: no lane waits for the
+  slowest. This follows the measured trap of vmapped adaptive solves on CPU
+  (every lane runs to the longest lane's step count, and the output buffer in
+  the batched loop carry is copied at every step).
+- `"vmap"`: lanes advance together in one vectorized loop per device, the
+  classic JAX batch; worth it on accelerators.
+
+Ensembles: member k of a lane runs with `F0 * (1 + scale * xi_k)`, xi_0 = 0
+and xi_k standard normal (seeded): micro-perturbations that expose the chaos
+spread of every measure.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+from jax.experimental.shard_map import shard_map
+from jax.sharding import Mesh, PartitionSpec
+
+from ._integrate import _solve
+from ._metrics import METRIC_KEYS, metrics
+
+LANE_KEYS = METRIC_KEYS + ("result", "max_overlap", "max_impact_speed")
+
+
+def stack_scenes(scenes):
+    """Stack scenes of one kind (same type and granule count) along a lane axis."""
+    kinds = {(type(s).__name__, s.n_granules) for s in scenes}
+    if len(kinds) != 1:
+        raise ValueError(
+            f"scenes must share one kind (dimension and granule count), got {sorted(kinds)}"
+        )
+    return jtu.tree_map(lambda *xs: jnp.stack(xs), *scenes)
+
+
+def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope):
+    sol = _solve(
+        scene,
+        F0,
+        t0,
+        ts,
+        tol,
+        entry_fraction,
+        dtmin,
+        solver_name=solver,
+        max_steps=max_steps,
+    )
+    out = metrics(sol, envelope=envelope)
+    out["result"] = sol.stats.result._value
+    out["max_overlap"] = sol.stats.max_overlap
+    out["max_impact_speed"] = sol.stats.max_impact_speed
+    return {k: jnp.asarray(out[k], dtype=jnp.result_type(float)) for k in LANE_KEYS}
+
+
+@functools.lru_cache(maxsize=32)
+def _runner(n_devices: int, mode: str, solver: str, max_steps: int, envelope: str):
+    """The jitted batch function for one static configuration (cached)."""
+    lane = eqx.debug.assert_max_traces(
+        functools.partial(_lane, solver=solver, max_steps=max_steps, envelope=envelope),
+        max_traces=1,
+    )
+
+    def per_device(scenes, F0s, t0, ts, tol, entry, dtmin):
+        one = lambda s_f: lane(s_f[0], s_f[1], t0, ts, tol, entry, dtmin)  # noqa: E731
+        if mode == "map":
+            return jax.lax.map(one, (scenes, F0s))
+        return jax.vmap(lambda s, f: lane(s, f, t0, ts, tol, entry, dtmin))(scenes, F0s)
+
+    mesh = Mesh(np.array(jax.devices()[:n_devices]), ("lanes",))
+    lanes, rep = PartitionSpec("lanes"), PartitionSpec()
+    sharded = shard_map(
+        per_device,
+        mesh=mesh,
+        in_specs=(lanes, lanes, rep, rep, rep, rep, rep),
+        out_specs=lanes,
+        check_rep=False,
+    )
+    return jax.jit(sharded)
+
+
+def run_lanes(
+    scenes,
+    F0s,
+    *,
+    t_end: float,
+    t0: float = 1e-3,
+    fs: float = 2000.0,
+    tol: float = 1e-9,
+    solver: str = "lawson5",
+    entry_fraction: float = 0.05,
+    dtmin: float = 1e-14,
+    max_steps: int = 4_000_000,
+    envelope: str = "energy",
+    mode: str = "map",
+    n_devices: int | None = None,
+) -> dict:
+    """Run a batch of lanes and return their measures.
+
+    Args:
+        scenes: stacked scenes (`stack_scenes`), leading axis = lanes.
+        F0s: shock amplitudes [N], shape (lanes,).
+        t_end, t0, fs, tol, solver, entry_fraction, dtmin, max_steps: as
+            `simulate` (t_end [s], t0 [s], fs [Hz]).
+        envelope: PS envelope of the bandwidth, as `metrics`.
+        mode: "map" (per-device loops) or "vmap" (vectorized lanes).
+        n_devices: devices to shard lanes over (default: all local devices,
+            capped at the lane count).
+
+    Returns:
+        A dict of numpy arrays of shape (lanes,), keyed by `LANE_KEYS`
+        (`metrics` keys plus the diffrax `result` code, `max_overlap` [m],
+        `max_impact_speed` [m/s]). A failed lane keeps its result code; it is
+        never dropped and never stops the others.
+    """
+    if mode not in ("map", "vmap"):
+        raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
+    F0s = np.asarray(F0s, dtype=float)
+    n = F0s.shape[0]
+    n_dev = min(n_devices or jax.local_device_count(), n)
+    pad = (-n) % n_dev
+    if pad:  # repeat the last lane so every device gets the same count
+        scenes = jtu.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), scenes
+        )
+        F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
+    run = _runner(n_dev, mode, solver, max_steps, envelope)
+    n_samples = int(round(t_end * fs)) + 1
+    f = jnp.result_type(float)
+    out = run(
+        scenes,
+        jnp.asarray(F0s, f),
+        jnp.asarray(t0, f),
+        jnp.linspace(0.0, t_end, n_samples),
+        jnp.asarray(tol, f),
+        jnp.asarray(entry_fraction, f),
+        jnp.asarray(dtmin, f),
+    )
+    return {k: np.asarray(v)[:n] for k, v in out.items()}
+
+
+def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
+    """Micro-perturbed copies of F0: `F0 (1 + scale xi)`, xi_0 = 0, others N(0, 1)."""
+    xi = np.random.default_rng(seed).standard_normal(n)
+    xi[0] = 0.0
+    return float(F0) * (1.0 + scale * xi)
+
+
+def metrics_ensemble(
+    scene, *, F0, n: int = 8, scale: float = 1e-10, seed: int = 0, **kwargs
+) -> dict:
+    """Measures of an ensemble of micro-perturbed runs, with their spread.
+
+    The dynamics is chaotic: a relative 1e-10 change in F0 moves a 10-s
+    bandwidth by about 0.2 % at 5 kN. This runs `n` members with
+    `F0 (1 + scale xi_k)` (member 0 unperturbed) and summarises each measure.
+
+    Args:
+        scene: a scene from `paper_scene` / `custom_scene`.
+        F0: shock amplitude [N].
+        n: ensemble size.
+        scale: relative size of the F0 perturbation [-].
+        seed: seed of the perturbations.
+        **kwargs: passed to `run_lanes` (t_end [s] is required; fs, tol, ...).
+
+    Returns:
+        `{key: {"mean", "std", "min", "max", "members"}}` for every key of
+        `pidjax.metrics` (numpy values; "members" has shape (n,)). Failed
+        members are excluded from the statistics and counted in
+        `{"failed": k}` under the key "failed".
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import pidjax
+        >>> e = pidjax.metrics_ensemble(pidjax.paper_scene(0), F0=5e3, n=2, t_end=10.0)
+        >>> round(float(e["bandwidth_ps"]["mean"]), 3)
+        1.265
+    """
+    kwargs.setdefault("t_end", 10.0)
+    F0s = ensemble_F0(F0, n, scale, seed)
+    scenes = stack_scenes([scene] * n)
+    out = run_lanes(scenes, F0s, **kwargs)
+    ok = out["result"] == 0
+    summary = {"failed": int(np.sum(~ok))}
+    for k in METRIC_KEYS:
+        v = out[k][ok]
+        summary[k] = {
+            "mean": float(np.mean(v)) if v.size else np.nan,
+            "std": float(np.std(v, ddof=1)) if v.size > 1 else 0.0,
+            "min": float(np.min(v)) if v.size else np.nan,
+            "max": float(np.max(v)) if v.size else np.nan,
+            "members": out[k],
+        }
+    return summary
