@@ -8,8 +8,9 @@ run by a single jitted function that returns only the measures of
 Two batching modes (`mode=`):
 
 - `"map"` (default on CPU): each device runs its lanes one after another in
-  its own loop (`lax.map`), and lanes are sharded across devices with
-  `shard_map`. A lane costs its own steps only: no lane waits for the
+  its own loop (`lax.map`); lanes are split across the local devices, each
+  slice committed to its device (`jax.device_put`) and run there
+  concurrently. A lane costs its own steps only: no lane waits for the
   slowest. This follows the measured trap of vmapped adaptive solves on CPU
   (every lane runs to the longest lane's step count, and the output buffer in
   the batched loop carry is copied at every step).
@@ -30,8 +31,6 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
-from jax.experimental.shard_map import shard_map
-from jax.sharding import Mesh, PartitionSpec
 
 from ._integrate import _solve
 from ._metrics import METRIC_KEYS, metrics
@@ -69,29 +68,27 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
 
 
 @functools.lru_cache(maxsize=32)
-def _runner(n_devices: int, mode: str, solver: str, max_steps: int, envelope: str):
-    """The jitted batch function for one static configuration (cached)."""
+def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple):
+    """The jitted per-device batch function for one static configuration (cached).
+
+    `shapes` (scene kind, lanes per device, record length) is part of the key
+    only: each scene kind and batch shape compiles once, and its lane function
+    is checked to be traced once (`eqx.debug.assert_max_traces`), so varying
+    layouts, clearances and F0 never recompile.
+    """
+    del shapes
     lane = eqx.debug.assert_max_traces(
         functools.partial(_lane, solver=solver, max_steps=max_steps, envelope=envelope),
         max_traces=1,
     )
 
     def per_device(scenes, F0s, t0, ts, tol, entry, dtmin):
-        one = lambda s_f: lane(s_f[0], s_f[1], t0, ts, tol, entry, dtmin)  # noqa: E731
         if mode == "map":
+            one = lambda s_f: lane(s_f[0], s_f[1], t0, ts, tol, entry, dtmin)  # noqa: E731
             return jax.lax.map(one, (scenes, F0s))
         return jax.vmap(lambda s, f: lane(s, f, t0, ts, tol, entry, dtmin))(scenes, F0s)
 
-    mesh = Mesh(np.array(jax.devices()[:n_devices]), ("lanes",))
-    lanes, rep = PartitionSpec("lanes"), PartitionSpec()
-    sharded = shard_map(
-        per_device,
-        mesh=mesh,
-        in_specs=(lanes, lanes, rep, rep, rep, rep, rep),
-        out_specs=lanes,
-        check_rep=False,
-    )
-    return jax.jit(sharded)
+    return jax.jit(per_device)
 
 
 def run_lanes(
@@ -109,6 +106,7 @@ def run_lanes(
     envelope: str = "energy",
     mode: str = "map",
     n_devices: int | None = None,
+    pad_to: int | None = None,
 ) -> dict:
     """Run a batch of lanes and return their measures.
 
@@ -121,6 +119,8 @@ def run_lanes(
         mode: "map" (per-device loops) or "vmap" (vectorized lanes).
         n_devices: devices to shard lanes over (default: all local devices,
             capped at the lane count).
+        pad_to: pad the batch to this many lanes (repeating the last one), so
+            that batches of different sizes share one compilation.
 
     Returns:
         A dict of numpy arrays of shape (lanes,), keyed by `LANE_KEYS`
@@ -132,25 +132,40 @@ def run_lanes(
         raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
     F0s = np.asarray(F0s, dtype=float)
     n = F0s.shape[0]
-    n_dev = min(n_devices or jax.local_device_count(), n)
-    pad = (-n) % n_dev
+    total = max(n, pad_to or 0)
+    n_dev = min(n_devices or jax.local_device_count(), total)
+    pad = total - n + (-total) % n_dev
     if pad:  # repeat the last lane so every device gets the same count
         scenes = jtu.tree_map(
             lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), scenes
         )
         F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
-    run = _runner(n_dev, mode, solver, max_steps, envelope)
     n_samples = int(round(t_end * fs)) + 1
+    kind = (type(scenes).__name__, scenes.radii.shape)
+    per = F0s.shape[0] // n_dev
+    kind = (type(scenes).__name__, scenes.radii.shape[1:])
+    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples))
     f = jnp.result_type(float)
-    out = run(
-        scenes,
-        jnp.asarray(F0s, f),
+    shared = (
         jnp.asarray(t0, f),
         jnp.linspace(0.0, t_end, n_samples),
         jnp.asarray(tol, f),
         jnp.asarray(entry_fraction, f),
         jnp.asarray(dtmin, f),
     )
+    # Each device gets its own loop: its slice of lanes is committed to it and
+    # the same jitted function is dispatched there (asynchronously, so devices
+    # run concurrently). Every device runs the identical program, so results
+    # do not depend on the device count. (An SPMD shard_map of the same loop
+    # compiled to a different program, whose round-off the chaotic dynamics
+    # amplified: not identical to one device.)
+    parts = []
+    for k, dev in enumerate(jax.local_devices()[:n_dev]):
+        sl = slice(k * per, (k + 1) * per)
+        local = jtu.tree_map(lambda x, sl=sl: x[sl], scenes)
+        args = jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev)
+        parts.append(run(*args))
+    out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
     return {k: np.asarray(v)[:n] for k, v in out.items()}
 
 

@@ -22,6 +22,7 @@ import hashlib
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -168,7 +169,7 @@ def sweep(
         ds_c = _read_chunk(path, lanes) if path is not None and path.exists() else None
         if ds_c is None:
             sub = jtu.tree_map(lambda x, idx=i_s[lanes]: x[idx], stacked_all)
-            res = run_lanes(sub, lane_F0[lanes], **run)
+            res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
             ds_c = xr.Dataset(
                 {k: ("lane", v) for k, v in res.items()}, coords={"lane": lanes}
             )
@@ -193,7 +194,8 @@ def sweep(
     data["F0_lane"] = (("scene", "F0", "member"), lane_F0.reshape(shape))
     for k in METRIC_KEYS:
         v = data[k][1]
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():  # all members failed: NaN, said by `ok`
+            warnings.simplefilter("ignore", RuntimeWarning)
             data[f"{k}_mean"] = (("scene", "F0"), np.nanmean(v, axis=-1))
             data[f"{k}_std"] = (
                 ("scene", "F0"),
