@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 
 from ._contact import hertz_contact_time
+from ._dynamics import free_flow_state
 
 
 def _max_scaled(err, scales):
@@ -65,6 +66,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     speed_floor: jax.Array
     entry_fraction: jax.Array
     dtmin: jax.Array
+    marches: int = 2
+    exit_fraction: float = 0.6
     safety: float = 0.9
     factormin: float = 0.2
     factormax: float = 10.0
@@ -94,14 +97,19 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             dt0 = jnp.min(self._entry(jnp.zeros_like(self.m_eff)), initial=self.t_pulse)
         dt0 = jnp.minimum(dt0, jnp.maximum(self.t_pulse - t0, self.dtmin))
         zero = jnp.zeros((), dtype=jnp.result_type(t0))
-        state = (jnp.ones_like(zero), jnp.zeros((), dtype=int), zero, zero)
+        kappa = jnp.asarray(self.entry_fraction, zero.dtype)
+        state = (jnp.ones_like(zero), kappa, kappa, jnp.zeros((), dtype=int), zero, zero)
         return t0 + dt0, state
+
+    def _contact_time(self, speed):
+        speed = jnp.maximum(speed, self.speed_floor)
+        return hertz_contact_time(self.m_eff, self.R_eff, self.E_eff, speed)
 
     def adapt_step_size(
         self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
     ):
         model = args
-        prev_inv, impacts, max_overlap, max_speed = controller_state
+        prev_inv, kappa_in, kappa_out, impacts, max_overlap, max_speed = controller_state
         h = t1 - t0
         y1 = y1_candidate
 
@@ -118,34 +126,87 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             jnp.where(keep_err, 1.0, self.factormin),
             jnp.where(keep_err, self.factormax, self.safety),
         )
-        factor = jax.lax.stop_gradient(factor)
         dt = h * factor
 
-        # Rule 3: reject a step that went deep into a new contact.
+        # Contacts that opened or closed during the step, at linearly
+        # interpolated times.
         g0, r0 = model.contact_gaps(y0)
         g1, r1 = model.contact_gaps(y1)
         onset = (g0 > 0) & (g1 <= 0)
-        frac = jnp.where(onset, g0 / jnp.where(onset, g0 - g1, 1.0), 1.0)
-        t_on = t0 + h * frac
-        closing = jnp.maximum(-r0, (g0 - g1) / h)
-        entry_on = self._entry(closing)
-        too_deep = onset & (t1 - t_on > 2.0 * entry_on)
-        deep = jnp.any(too_deep)
-        keep = keep_err & ~deep
-        dt_event = jnp.min(
-            jnp.where(too_deep, t_on + entry_on - t0, jnp.inf), initial=jnp.inf
-        )
-        dt = jnp.where(deep, jnp.minimum(dt, dt_event), dt)
+        leave = (g0 <= 0) & (g1 > 0)
+        cross = onset | leave
+        frac = jnp.where(cross, g0 / jnp.where(cross, g0 - g1, 1.0), 1.0)
+        t_x = t0 + h * frac
+        rate = jnp.abs(g1 - g0) / h
+        closing = jnp.maximum(-r0, rate)
+        tc_x = self._contact_time(jnp.where(onset, closing, rate))
 
-        # Rule 2: from where we go on, clip to the earliest possible onset.
+        # Rule 3: reject a step that went deep into a new contact.
+        too_deep = onset & (t1 - t_x > 2.0 * kappa_in * tc_x)
+        keep = keep_err & ~jnp.any(too_deep)
+
+        # Entry and exit steps learn their size: after each step that opened
+        # (closed) a contact, the fraction of the contact time it spent inside
+        # grows or shrinks with the error it made.
+        # The damping term ~ delta^(1/4) delta' makes the error of a step that
+        # spends a time tau inside grow like tau^(5/4): adjust with exponent 4/5.
+        adjust = jnp.clip(0.5 * inv**0.8, 0.1, 2.0)
+        kappa_in = jnp.where(
+            jnp.any(onset), jnp.clip(kappa_in * adjust, 1e-5, 0.2), kappa_in
+        )
+        kappa_out = jnp.where(
+            jnp.any(leave), jnp.clip(kappa_out * adjust, 1e-5, 0.2), kappa_out
+        )
+        # A rejected step that opened or closed a contact is retried to end
+        # just past that event, instead of blindly shrinking.
+        kappa_x = jnp.where(onset, kappa_in, kappa_out)
+        retry = jnp.min(
+            jnp.where(cross, t_x + kappa_x * tc_x - t0, jnp.inf), initial=jnp.inf
+        )
+        dt = jnp.where(keep, dt, jnp.minimum(dt, retry))
+
+        # Rule 2: from where we go on, march along the exact free flight to
+        # the earliest possible onset (each march step is the positive root of
+        # the gap's quadratic lower bound, so it cannot pass an onset), then
+        # allow the learned entry step. Contacts that are separating get the
+        # same treatment at their predicted exit.
         tn = jnp.where(keep, t1, t0)
+        yn = jtu.tree_map(lambda a, b: jnp.where(keep, a, b), y1, y0)
         gn = jnp.where(keep, g1, g0)
-        wn = -jnp.where(keep, r1, r0)
+        rn = jnp.where(keep, r1, r0)
+        is_open = gn > 0
         a = model.gap_acceleration_bound(y0, y1, h)
-        root = wn + jnp.sqrt(jnp.maximum(wn**2 + 2.0 * a * jnp.maximum(gn, 0.0), 0.0))
-        s_star = jnp.where(root > 0, 2.0 * gn / jnp.where(root > 0, root, 1.0), jnp.inf)
-        s_clip = jnp.where(gn > 0, s_star + self._entry(wn), jnp.inf)
-        dt = jnp.minimum(dt, jnp.min(s_clip, initial=jnp.inf))
+        ps = model.scene.ps
+        s = jnp.zeros_like(dt)
+        g, w = gn, -rn
+        for _ in range(self.marches):
+            step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
+            s = jnp.minimum(s + jnp.min(step, initial=jnp.inf), dt)
+            g, r = model.contact_gaps(free_flow_state(yn, s, ps.m, ps.K, ps.C))
+            w = -r
+        step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
+        # A step that ends inside a contact carries the damping force's jump
+        # (~ delta^(1/4)) in its last stages, and its error grows with its whole
+        # length: so land just short of a distant onset first, and only enter
+        # with the learned entry step once the onset is within one.
+        t_onset = s + step
+        entry = kappa_in * self._contact_time(w)
+        clip_on = jnp.where(t_onset <= entry, t_onset + entry, t_onset)
+        # Exits: the same delta^(1/4) singularity. Approach the predicted exit
+        # geometrically (each step at most `exit_fraction` of the time left),
+        # and cross only once the time left is below the learned exit step.
+        separating = (~is_open) & (rn > 0)
+        accel = jnp.maximum((r1 - r0) / h, 0.0)  # separation accelerates
+        root = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * gn, 0.0))
+        tau = -2.0 * gn / jnp.where(separating & (root > 0), root, 1.0)
+        cross_ok = tau <= kappa_out * self._contact_time(rn)
+        clip_off = jnp.where(
+            cross_ok, tau + kappa_out * self._contact_time(rn), self.exit_fraction * tau
+        )
+        clip = jnp.minimum(
+            jnp.where(is_open, clip_on, jnp.inf), jnp.where(separating, clip_off, jnp.inf)
+        )
+        dt = jnp.minimum(dt, jnp.min(clip, initial=jnp.inf))
 
         # Rule 1: the end of the pulse is a step boundary.
         dt = jnp.where(tn < self.t_pulse, jnp.minimum(dt, self.t_pulse - tn), dt)
@@ -162,5 +223,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         speed = jnp.max(jnp.where(onset, closing, 0.0), initial=0.0)
         max_speed = jnp.where(keep, jnp.maximum(max_speed, speed), max_speed)
         prev_inv = jnp.where(keep, jnp.where(inv > 0, inv, 1.0), prev_inv)
-        state = (prev_inv, impacts, max_overlap, max_speed)
+        state = (prev_inv, kappa_in, kappa_out, impacts, max_overlap, max_speed)
         return keep, tn, tn + dt, False, state, result
+
+
+def _first_root(g, w, a):
+    """Positive root of `g - w s - a s^2 / 2` (g >= 0, a >= 0): the earliest time a
+    gap g closing at speed w, with |g''| <= a, can close [s]; inf if never."""
+    root = w + jnp.sqrt(jnp.maximum(w**2 + 2.0 * a * g, 0.0))
+    return jnp.where(root > 0, 2.0 * g / jnp.where(root > 0, root, 1.0), jnp.inf)

@@ -130,7 +130,7 @@ def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_st
         throw=False,
     )
     states = sol.ys
-    _, impacts, max_overlap, max_speed = sol.controller_state
+    *_, impacts, max_overlap, max_speed = sol.controller_state
     stats = SolverStats(
         steps=sol.stats["num_accepted_steps"],
         rejected_steps=sol.stats["num_rejected_steps"],

@@ -73,3 +73,57 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear=None):
+    """Bandwidth, decay time and T-B product against input energy (Figs. 3, 5, 7, 9, 10).
+
+    Args:
+        ds: a dataset from `pidjax.sweep` (dims scene, F0, member).
+        path: file to write; None to only return the figure.
+        variants: which measures to draw: "ps" (the PS) and/or "sys" (the
+            integrated PS + PID system).
+        title: figure title.
+        linear: (bandwidth [rad/s], decay time [s]) of the linear reference
+            drawn as horizontal lines; default the PID-less 20 kg PS, `C/M`
+            and `M/C` with the scene's C and M.
+
+    Returns:
+        The matplotlib Figure. Error bars: ensemble standard deviation.
+    """
+    if linear is None:
+        C, M = 25.30, 20.0
+        linear = (C / M, M / C)
+    E_in = ds["E_in_mean"].mean("scene").values
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), constrained_layout=True)
+    names = [
+        ("bandwidth", r"$\Delta\omega^{**}$ [rad/s]"),
+        ("decay_time", r"$\Delta\tau^{**}$ [s]"),
+        ("tb", r"$\Delta\tau^{**}\Delta\omega^{**}$ [-]"),
+    ]
+    refs = (linear[0], linear[1], 1.0)
+    styles = {"ps": "-o", "sys": "--s"}
+    for ax, (name, label), ref in zip(axes, names, refs, strict=True):
+        for var in variants:
+            key = f"{name}_{var}"
+            for i in range(ds.sizes["scene"]):
+                mean = ds[f"{key}_mean"].isel(scene=i).values
+                std = ds[f"{key}_std"].isel(scene=i).values
+                if not np.any(np.isfinite(mean)):
+                    continue  # e.g. not decayed within the record: nothing to draw
+                lab = str(ds["label"].values[i]) if "label" in ds.coords else f"scene {i}"
+                if len(variants) > 1:
+                    lab = f"{lab} ({'PS' if var == 'ps' else 'system'})"
+                ax.errorbar(E_in, mean, yerr=std, fmt=styles[var], ms=3, lw=1, capsize=2,
+                            label=lab)  # fmt: skip
+        ax.axhline(ref, color="k", lw=0.8, ls=":", label="linear")
+        ax.set_xscale("log")
+        ax.set_xlabel(r"input energy $E_{in}$ [J]")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

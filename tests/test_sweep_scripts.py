@@ -1,0 +1,39 @@
+"""Every script in sweeps/ runs in --smoke mode (so the scripts cannot rot).
+
+The 1D figure scripts run in the default suite; the 2D ones (each compiles a
+new scene kind) are marked slow and run in CI's second pass.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+FAST = ["fig03", "fig04", "bench_core"]
+SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11"]
+
+
+def _run(name, tmp_path):
+    args = [sys.executable, str(SWEEPS / f"{name}.py"), "--smoke"]
+    if name.startswith("fig"):
+        args += ["--out", str(tmp_path)]
+    res = subprocess.run(args, capture_output=True, text=True, cwd=SWEEPS, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return res.stdout
+
+
+@pytest.mark.parametrize(
+    "name", FAST + [pytest.param(n, marks=pytest.mark.slow) for n in SLOW]
+)
+def test_script_smoke(name, tmp_path):
+    out = _run(name, tmp_path)
+    if name.startswith("fig"):
+        pngs = list(tmp_path.glob("*.png"))
+        assert pngs, "no figure written"
+        assert all(p.stat().st_size > 10_000 for p in pngs)
+    if name in ("fig03", "fig05", "fig07", "fig09", "fig10"):
+        summary = json.loads(out[out.index("{") :])
+        assert summary["failed_lanes"] == 0
