@@ -68,6 +68,18 @@ def _read_chunk(path: Path, lanes: np.ndarray):
     return ds
 
 
+def _wait_for_chunk(path: Path, lanes: np.ndarray, timeout: float = 7 * 24 * 3600.0):
+    """Process 0 of a multi-host sweep waits for another process's chunk."""
+    t = time.monotonic()
+    while time.monotonic() - t < timeout:
+        if path.exists():
+            ds = _read_chunk(path, lanes)
+            if ds is not None:
+                return ds
+        time.sleep(1.0)
+    raise TimeoutError(f"chunk {path} did not appear within {timeout} s")
+
+
 def sweep(
     scenes,
     F0,
@@ -103,7 +115,10 @@ def sweep(
         **run_kw: passed to `run_lanes` (`t0`, `solver`, `mode`, `n_devices`...).
 
     Returns:
-        The `xarray.Dataset` described in this module's docstring.
+        The `xarray.Dataset` described in this module's docstring. In a
+        multi-process run (after `jax.distributed.initialize`) every process
+        computes its share of the chunks into `out`; process 0 waits for the
+        others, assembles and returns the dataset, the others return None.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -157,6 +172,11 @@ def sweep(
     chunks = [
         np.arange(a, min(a + chunk_size, n_lanes)) for a in range(0, n_lanes, chunk_size)
     ]
+    # Multi-host (after jax.distributed.initialize): process p runs chunks
+    # p, p + P, p + 2P, ... into the shared directory; process 0 assembles.
+    proc, n_proc = jax.process_index(), jax.process_count()
+    if n_proc > 1 and out_dir is None:
+        raise ValueError("out: a multi-process sweep needs a shared output directory")
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -167,6 +187,10 @@ def sweep(
     for ci, lanes in enumerate(chunks):
         path = None if out_dir is None else out_dir / "chunks" / f"chunk_{ci:05d}.nc"
         ds_c = _read_chunk(path, lanes) if path is not None and path.exists() else None
+        if ds_c is None and ci % n_proc != proc:
+            ds_c = _wait_for_chunk(path, lanes) if proc == 0 else None
+            if ds_c is None:
+                continue  # another process's chunk
         if ds_c is None:
             sub = jtu.tree_map(lambda x, idx=i_s[lanes]: x[idx], stacked_all)
             res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
@@ -181,6 +205,8 @@ def sweep(
             bar.update(lanes.size)
     if bar is not None:
         bar.close()
+    if proc != 0:
+        return None  # process 0 assembles the study
     lanes_ds = xr.concat(results, dim="lane")
     shape = (n_s, n_f, n_m)
     ok = (lanes_ds["result"].values == 0).reshape(shape)

@@ -131,6 +131,12 @@ def _sweep_parser(sub):
     p.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk")
     p.add_argument("--out", required=True, help="output directory (resumable)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.add_argument(
+        "--coordinator", default=None,
+        help="multi-host: host:port of process 0 (calls jax.distributed.initialize)",
+    )  # fmt: skip
+    p.add_argument("--num-processes", type=int, default=None, help="multi-host: count")
+    p.add_argument("--process-id", type=int, default=None, help="multi-host: this rank")
     return p
 
 
@@ -158,6 +164,12 @@ def _cmd_sweep(args) -> int:
 
     import pidjax
 
+    if args.coordinator is not None:
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator,
+            num_processes=args.num_processes,
+            process_id=args.process_id,
+        )
     entries = sweep_scenes(args.granules, args.configs, args.d0, args.dv)
     ds = pidjax.sweep(
         entries,
@@ -171,6 +183,9 @@ def _cmd_sweep(args) -> int:
         tol=args.tol,
         mode=args.mode,
     )
+    if ds is None:  # not process 0 of a multi-host sweep: its chunks are on disk
+        print(f"process {jax.process_index()}: chunks written to {args.out}")
+        return 0
     n_failed = int((~ds["ok"].values).sum())
     summary = {
         "out": str(Path(args.out) / "sweep.nc"),
