@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -128,6 +129,10 @@ def _sweep_parser(sub):
     p.add_argument("--ensemble", type=int, default=1, help="members per lane")
     p.add_argument("--scale", type=float, default=1e-10, help="relative F0 perturbation")
     p.add_argument("--mode", default="map", help="map (per-device loops) or vmap")
+    p.add_argument(
+        "--cpu-devices", type=int, default=None,
+        help="split the CPU into this many JAX devices (one loop per core)",
+    )  # fmt: skip
     p.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk")
     p.add_argument("--out", required=True, help="output directory (resumable)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -220,6 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of the `pidjax` command."""
     args = build_parser().parse_args(argv)
+    n_cpu = getattr(args, "cpu_devices", None)
+    if n_cpu:
+        # Read when the CPU backend starts, i.e. at the first computation.
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n_cpu}"
     try:
         return args.func(args)
     except ValueError as e:
