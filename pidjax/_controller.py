@@ -34,7 +34,6 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 
 from ._contact import hertz_contact_time
-from ._dynamics import free_flow_state
 
 
 def _max_scaled(err, scales):
@@ -176,13 +175,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         rn = jnp.where(keep, r1, r0)
         is_open = gn > 0
         a = model.gap_acceleration_bound(y0, y1, h)
-        ps = model.scene.ps
         s = jnp.zeros_like(dt)
         g, w = gn, -rn
         for _ in range(self.marches):
             step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
             s = jnp.minimum(s + jnp.min(step, initial=jnp.inf), dt)
-            g, r = model.contact_gaps(free_flow_state(yn, s, ps.m, ps.K, ps.C))
+            g, r = model.contact_gaps(model.free_flow(yn, s))
             w = -r
         step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
         # A step that ends inside a contact carries the damping force's jump

@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import jax.tree_util as jtu
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
 from ._contact import (
@@ -457,6 +459,77 @@ class Model2D(_ModelBase):
             z=L, z_dot=V, pos=jnp.full((N, 2), L), vel=jnp.full((N, 2), V),
             spin=V / s.radii, E_in=E, P_ps=E, W_vis=E, W_f=E,
         )  # fmt: skip
+
+
+class FreeFlow(eqx.Module):
+    """Exact free-flight flow on the flat state vector (see `FlatModel`).
+
+    Linear in y, so it maps tangent vectors too. `mask` is 1 at granule
+    positions, `src` points each position to its velocity.
+    """
+
+    m: Float[Array, ""]
+    K: Float[Array, ""]
+    C: Float[Array, ""]
+    mask: Float[Array, " n"]
+    src: Array
+
+    def __call__(self, y, h):
+        """The flat state after free flight over h [s]."""
+        z, v = ps_free_flow(y[0], y[1], h, self.m, self.K, self.C)
+        y = y + h * self.mask * y[self.src]
+        return y.at[0].set(z).at[1].set(v)
+
+
+class FlatModel(eqx.Module):
+    """A model acting on one flat state vector instead of the `State` pytree.
+
+    diffrax then handles a single array per step instead of one per field:
+    the step loop's per-step overhead, not the physics, dominates the cost of
+    this small system, so fewer, larger operations make the solve faster.
+    Layout: `jax.flatten_util.ravel_pytree` of the State (z, z_dot first).
+    """
+
+    model: _ModelBase
+    flow: FreeFlow
+    unravel: object = eqx.field(static=True)
+
+    @classmethod
+    def build(cls, model):
+        """The flat model and its flat initial state."""
+        y0 = model.initial_state()
+        y0_flat, unravel = ravel_pytree(y0)
+        n = y0_flat.shape[0]
+        zeros = jtu.tree_map(jnp.zeros_like, y0)
+        mask = ravel_pytree(eqx.tree_at(lambda s: s.pos, zeros, jnp.ones_like(y0.pos)))[0]
+        idx = unravel(jnp.arange(n, dtype=y0_flat.dtype))
+        src = ravel_pytree(eqx.tree_at(lambda s: s.pos, idx, idx.vel))[0]
+        ps = model.scene.ps
+        flow = FreeFlow(m=ps.m, K=ps.K, C=ps.C, mask=mask, src=src.astype(int))
+        return cls(model=model, flow=flow, unravel=unravel), y0_flat
+
+    @property
+    def scene(self):
+        return self.model.scene
+
+    def interaction(self, t, y):
+        return ravel_pytree(self.model.interaction(t, self.unravel(y)))[0]
+
+    def vector_field(self, t, y):
+        lin = ravel_pytree(self.model.linear_part(self.unravel(y)))[0]
+        return lin + self.interaction(t, y)
+
+    def free_flow(self, y, h):
+        return self.flow(y, h)
+
+    def contact_gaps(self, y):
+        return self.model.contact_gaps(self.unravel(y))
+
+    def gap_acceleration_bound(self, y0, y1, h):
+        return self.model.gap_acceleration_bound(self.unravel(y0), self.unravel(y1), h)
+
+    def error_scales(self):
+        return ravel_pytree(self.model.error_scales())[0]
 
 
 def make_model(scene, shock: HalfSineShock):

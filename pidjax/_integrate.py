@@ -12,12 +12,11 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, Float
 
 from ._controller import ContactAwareController
-from ._dynamics import HalfSineShock, make_model
+from ._dynamics import FlatModel, HalfSineShock, make_model
 from ._energy import Ledger, balance_residual, ledger_from_states
 from ._scene import Scene1D, Scene2D
 from ._solver import LawsonDopri5
@@ -93,9 +92,7 @@ def result_name(result) -> str:
 def _make_solver(name: str):
     if name == "lawson5":
         return LawsonDopri5(), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
-    full = diffrax.ODETerm(
-        lambda t, y, m: jtu.tree_map(jnp.add, m.linear_part(y), m.interaction(t, y))
-    )
+    full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
     return classic[name](), full
 
@@ -103,11 +100,12 @@ def _make_solver(name: str):
 @eqx.filter_jit
 def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_steps):
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
+    flat, y0 = FlatModel.build(model)
     solver, term = _make_solver(solver_name)
     m_eff, R_eff, E_eff = model.contact_constants()
     controller = ContactAwareController(
         tol=tol,
-        scales=model.error_scales(),
+        scales=flat.error_scales(),
         t_pulse=t0,
         m_eff=m_eff,
         R_eff=R_eff,
@@ -122,14 +120,14 @@ def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_st
         t0=ts[0],
         t1=ts[-1],
         dt0=None,
-        y0=model.initial_state(),
-        args=model,
+        y0=y0,
+        args=flat,
         saveat=diffrax.SaveAt(ts=ts, controller_state=True),
         stepsize_controller=controller,
         max_steps=max_steps,
         throw=False,
     )
-    states = sol.ys
+    states = jax.vmap(flat.unravel)(sol.ys)
     *_, impacts, max_overlap, max_speed = sol.controller_state
     stats = SolverStats(
         steps=sol.stats["num_accepted_steps"],

@@ -2,7 +2,7 @@
 
 Between impacts the PS is a damped linear oscillator and every granule moves
 uniformly, so the flow of the free part `L y` of the vector field is known in
-closed form (`pidjax._dynamics.free_flow_state`). The Lawson transformation
+closed form (`pidjax._dynamics.FreeFlow`). The Lawson transformation
 integrates only the interaction `g(t, y)` (shock and contact forces) in the
 frame carried by that flow: with `c(tau) = Phi_{-tau} y(t_n + tau)`,
 
@@ -15,7 +15,7 @@ The dense output is Dopri5's fourth-order polynomial in the moving frame, mapped
 by the exact flow, so it too is exact in free flight.
 
 The vector field term passed to `diffeqsolve` is the interaction `g`; `args`
-is the model (`Model1D` / `Model2D`), which supplies the PS constants.
+is the `FlatModel`, which supplies the exact flow.
 """
 
 from __future__ import annotations
@@ -28,8 +28,6 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
-
-from ._dynamics import free_flow_state
 
 # Dormand-Prince 5(4) (as diffrax's Dopri5).
 _A = (
@@ -83,9 +81,9 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
     t0: jax.Array
     t1: jax.Array
     coeffs: object  # pytree of (5, ...) polynomial coefficients in the moving frame
-    ps: tuple  # (m, K, C) of the PS, for the exact free flow
+    flow: object  # the exact free flow, `FreeFlow`
 
-    def __init__(self, *, t0, t1, y0, y1, k, ps):
+    def __init__(self, *, t0, t1, y0, y1, k, flow):
         def calc(_y0, _y1, _k):
             _ymid = _y0 + jnp.tensordot(jnp.asarray(_C_MID, _k.dtype), _k, axes=1)
             _f0, _f1 = _k[0], _k[-1]
@@ -97,7 +95,7 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
         self.t0 = t0
         self.t1 = t1
         self.coeffs = jtu.tree_map(calc, y0, y1, k)
-        self.ps = ps
+        self.flow = flow
 
     def evaluate(self, t0, t1=None, left=True):
         del left
@@ -106,7 +104,7 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
         h = self.t1 - self.t0
         theta = jnp.where(h > 0, (t0 - self.t0) / jnp.where(h > 0, h, 1.0), 0.0)
         c = jtu.tree_map(lambda co: jnp.polyval(co, theta), self.coeffs)
-        return free_flow_state(c, t0 - self.t0, *self.ps)
+        return self.flow(c, t0 - self.t0)
 
 
 class LawsonDopri5(diffrax.AbstractAdaptiveSolver):
@@ -127,24 +125,23 @@ class LawsonDopri5(diffrax.AbstractAdaptiveSolver):
         return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        ps = (args.scene.ps.m, args.scene.ps.K, args.scene.ps.C)
+        flow = args.free_flow
         h = t1 - t0
         g = lambda t, y: terms.vf(t, y, args)  # noqa: E731
         g0 = jax.lax.cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
         ks = [g0]
         for a_row, c in zip(_A[1:], _C[1:]):
-            stage = free_flow_state(_lincomb(y0, h, a_row, ks), c * h, *ps)
-            ks.append(free_flow_state(g(t0 + c * h, stage), -c * h, *ps))
+            stage = flow(_lincomb(y0, h, a_row, ks), c * h)
+            ks.append(flow(g(t0 + c * h, stage), -c * h))
         c1 = _lincomb(y0, h, _B, ks)
-        y1 = free_flow_state(c1, h, *ps)
+        y1 = flow(c1, h)
         g1 = g(t1, y1)
-        ks.append(free_flow_state(g1, -h, *ps))
+        ks.append(flow(g1, -h))
         zero = jtu.tree_map(jnp.zeros_like, y0)
-        err = free_flow_state(_lincomb(zero, h, _B_ERR, ks), h, *ps)
+        err = flow(_lincomb(zero, h, _B_ERR, ks), h)
         k = jtu.tree_map(lambda *kl: h * jnp.stack(kl), *ks)
-        dense_info = dict(y0=y0, y1=c1, k=k, ps=ps)
+        dense_info = dict(y0=y0, y1=c1, k=k, flow=args.flow)
         return y1, err, dense_info, g1, diffrax.RESULTS.successful
 
     def func(self, terms, t0, y0, args):
-        lin = args.linear_part(y0)
-        return jtu.tree_map(jnp.add, lin, terms.vf(t0, y0, args))
+        return args.vector_field(t0, y0)
