@@ -52,6 +52,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         m_eff, R_eff, E_eff: constants of every candidate contact, for the
             Hertz contact time [kg], [m], [Pa].
         speed_floor: smallest closing speed used for the contact time [m/s].
+        overlap_floor: overlaps and gaps below this, at normal rates below
+            `speed_floor`, are resting touches, left to the error control [m].
         entry_fraction: entry step as a fraction of the contact time [-].
         dtmin: smallest step [s]; a run that needs less fails with a result code.
     """
@@ -63,10 +65,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     R_eff: jax.Array
     E_eff: jax.Array
     speed_floor: jax.Array
+    overlap_floor: jax.Array
     entry_fraction: jax.Array
     dtmin: jax.Array
     marches: int = 2
     exit_fraction: float = 0.6
+    contact_fraction: float = 0.1
     safety: float = 0.9
     factormin: float = 0.2
     factormax: float = 10.0
@@ -162,7 +166,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         retry = jnp.min(
             jnp.where(cross, t_x + kappa_x * tc_x - t0, jnp.inf), initial=jnp.inf
         )
-        dt = jnp.where(keep, dt, jnp.minimum(dt, retry))
+        dt = jnp.where(keep | ~finite, dt, jnp.minimum(dt, retry))
 
         # Rule 2: from where we go on, march along the exact free flight to
         # the earliest possible onset (each march step is the positive root of
@@ -174,7 +178,17 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         gn = jnp.where(keep, g1, g0)
         rn = jnp.where(keep, r1, r0)
         is_open = gn > 0
-        a = model.gap_acceleration_bound(y0, y1, h)
+        # Resting touches (overlap or gap below `overlap_floor`, normal rate
+        # below `speed_floor`: a stack at rest) carry no force worth resolving;
+        # the event rules leave them to the error control.
+        resting = (jnp.abs(gn) < self.overlap_floor) & (jnp.abs(rn) < self.speed_floor)
+        # A non-finite candidate says nothing about accelerations: fall back to
+        # the free-flight bound from y0.
+        a = jnp.where(
+            finite,
+            model.gap_acceleration_bound(y0, y1, h),
+            model.gap_acceleration_bound(y0, y0, h),
+        )
         s = jnp.zeros_like(dt)
         g, w = gn, -rn
         for _ in range(self.marches):
@@ -193,7 +207,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # Exits: the same delta^(1/4) singularity. Approach the predicted exit
         # geometrically (each step at most `exit_fraction` of the time left),
         # and cross only once the time left is below the learned exit step.
-        separating = (~is_open) & (rn > 0)
+        separating = (~is_open) & (rn > 0) & ~resting
         accel = jnp.maximum((r1 - r0) / h, 0.0)  # separation accelerates
         root = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * gn, 0.0))
         tau = -2.0 * gn / jnp.where(separating & (root > 0), root, 1.0)
@@ -202,8 +216,15 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             cross_ok, tau + kappa_out * self._contact_time(rn), self.exit_fraction * tau
         )
         clip = jnp.minimum(
-            jnp.where(is_open, clip_on, jnp.inf), jnp.where(separating, clip_off, jnp.inf)
+            jnp.where(is_open & ~resting, clip_on, jnp.inf),
+            jnp.where(separating, clip_off, jnp.inf),
         )
+        # Inside a contact that is still closing, no step may span more than
+        # `contact_fraction` of the contact time: the PI controller's memory of
+        # a force-free previous step must not carry a long step into one.
+        closing_in = (~is_open) & (rn < 0) & ~resting
+        clip_in = self.contact_fraction * self._contact_time(-rn)
+        clip = jnp.minimum(clip, jnp.where(closing_in, clip_in, jnp.inf))
         dt = jnp.minimum(dt, jnp.min(clip, initial=jnp.inf))
 
         # Rule 1: the end of the pulse is a step boundary.

@@ -136,6 +136,20 @@ def _pairs(n: int):
     return jnp.asarray(i, dtype=int), jnp.asarray(j, dtype=int)
 
 
+def _pair_incidence(n: int) -> np.ndarray:
+    """(pairs, granules) matrix: +1 at the pair's first granule, -1 at its second.
+
+    Summing pair forces onto granules as a small matrix product instead of
+    scatter-adds: on CPU the scatters cost more than the rest of the vector
+    field together.
+    """
+    i, j = np.triu_indices(n, 1)
+    B = np.zeros((i.size, n))
+    B[np.arange(i.size), i] = 1.0
+    B[np.arange(i.size), j] = -1.0
+    return B
+
+
 class _ModelBase(eqx.Module):
     """What both dimensions share: the PS, the shock, scales and energies."""
 
@@ -263,7 +277,7 @@ class Model1D(_ModelBase):
         f_left, f_right, f_pair = nf.total[:N], nf.total[N : 2 * N], nf.total[2 * N :]
         i, j = _pairs(N)
         force = f_left - f_right
-        force = force.at[i].add(-f_pair * n).at[j].add(f_pair * n)
+        force = force - _pair_incidence(N).T @ (f_pair * n)
         F_d = jnp.sum(f_right - f_left)  # reaction of the granules on the walls
         F = self.shock(t)
         zero = jnp.zeros(())
@@ -419,9 +433,10 @@ class Model2D(_ModelBase):
         force_w = force_c[:n_w].reshape(4, N, 2)
         i, j = _pairs(N)
         force = jnp.sum(force_w, axis=0)
-        force = force.at[i].add(force_c[n_w:]).at[j].add(-force_c[n_w:])
-        torque = -R * jnp.sum(fr[:n_w].reshape(4, N), axis=0)
-        torque = torque.at[i].add(-R[i] * fr[n_w:]).at[j].add(-R[j] * fr[n_w:])
+        B = _pair_incidence(N)
+        force = force + B.T @ force_c[n_w:]
+        # Friction torques of a pair act with the same sign on both granules.
+        torque = -R * (jnp.sum(fr[:n_w].reshape(4, N), axis=0) + jnp.abs(B).T @ fr[n_w:])
         F_d = -jnp.sum(force_w[..., 0])  # x-reaction of the granules on the walls
         F = self.shock(t)
         zero = jnp.zeros(())

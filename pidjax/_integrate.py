@@ -111,6 +111,7 @@ def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_st
         R_eff=R_eff,
         E_eff=E_eff,
         speed_floor=1e-3 * model.velocity_scale(),
+        overlap_floor=1e-6 * model.length_scale(),
         entry_fraction=entry_fraction,
         dtmin=dtmin,
     )
