@@ -52,8 +52,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         m_eff, R_eff, E_eff: constants of every candidate contact, for the
             Hertz contact time [kg], [m], [Pa].
         speed_floor: smallest closing speed used for the contact time [m/s].
-        overlap_floor: overlaps and gaps below this, at normal rates below
-            `speed_floor`, are resting touches, left to the error control [m].
+        overlap_floor: overlaps and gaps below this, that stay below it over
+            the proposed step, are resting touches, left to the error control [m].
         entry_fraction: entry step as a fraction of the contact time [-].
         dtmin: smallest step [s]; a run that needs less fails with a result code.
     """
@@ -166,7 +166,10 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         retry = jnp.min(
             jnp.where(cross, t_x + kappa_x * tc_x - t0, jnp.inf), initial=jnp.inf
         )
-        dt = jnp.where(keep | ~finite, dt, jnp.minimum(dt, retry))
+        # A wildly wrong candidate (err far above 1) says nothing reliable about
+        # event times or accelerations: then shrink by the PI factor alone.
+        sane = finite & (err < 1e4)
+        dt = jnp.where(keep | ~sane, dt, jnp.minimum(dt, retry))
 
         # Rule 2: from where we go on, march along the exact free flight to
         # the earliest possible onset (each march step is the positive root of
@@ -178,14 +181,14 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         gn = jnp.where(keep, g1, g0)
         rn = jnp.where(keep, r1, r0)
         is_open = gn > 0
-        # Resting touches (overlap or gap below `overlap_floor`, normal rate
-        # below `speed_floor`: a stack at rest) carry no force worth resolving;
-        # the event rules leave them to the error control.
-        resting = (jnp.abs(gn) < self.overlap_floor) & (jnp.abs(rn) < self.speed_floor)
-        # A non-finite candidate says nothing about accelerations: fall back to
-        # the free-flight bound from y0.
+        # Resting touches (overlap or gap below `overlap_floor` that would stay
+        # below it over the proposed step: a stack at rest) carry no force
+        # worth resolving; the event rules leave them to the error control.
+        resting = (jnp.abs(gn) < self.overlap_floor) & (
+            jnp.abs(rn) * dt < self.overlap_floor
+        )
         a = jnp.where(
-            finite,
+            sane,
             model.gap_acceleration_bound(y0, y1, h),
             model.gap_acceleration_bound(y0, y0, h),
         )
