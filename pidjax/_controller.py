@@ -205,7 +205,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # length: so land just short of a distant onset first, and only enter
         # with the learned entry step once the onset is within one.
         t_onset = s + step
+        # A grazing contact can be much shorter than the Hertz time: its length
+        # is set by the wall turning round, at least 2 w / a. The entry step
+        # stays below half of that, so no contact fits inside one step.
+        grazing = w / jnp.where(a > 0, a, 1.0)
         entry = kappa_in * self._contact_time(w)
+        entry = jnp.where(a > 0, jnp.minimum(entry, jnp.maximum(grazing, 0.0)), entry)
         clip_on = jnp.where(t_onset <= entry, t_onset + entry, t_onset)
         # Exits: the same delta^(1/4) singularity. Approach the predicted exit
         # geometrically (each step at most `exit_fraction` of the time left),

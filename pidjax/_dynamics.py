@@ -191,7 +191,7 @@ class _ModelBase(eqx.Module):
         """Bound on |z''| over any later free flight from y [m/s^2]."""
         ps = self.scene.ps
         E = self.ps_energy(y)
-        return ps.K * jnp.sqrt(2 * E / ps.K) + ps.C * jnp.sqrt(2 * E / ps.m)
+        return (ps.K * jnp.sqrt(2 * E / ps.K) + ps.C * jnp.sqrt(2 * E / ps.m)) / ps.m
 
 
 class Model1D(_ModelBase):

@@ -206,7 +206,7 @@ def simulate(
     Raises:
         ValueError: bad arguments (non-finite or non-positive F0, t0, t_end,
             fs, tol; t_end <= t0; unknown solver; float32 without
-            allow_float32; a sampling rate too low to see the shock).
+            allow_float32; fewer than 2 samples).
         RuntimeError: the solve failed and `throw=True`.
 
     Example:

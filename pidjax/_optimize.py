@@ -164,6 +164,28 @@ class ImpulseFlatModel(eqx.Module):
         return self.flat.error_scales()
 
 
+class TangentController(ContactAwareController):
+    """The contact-aware controller with entry and exit steps capped at `kappa_max`.
+
+    Reverse-mode AD differentiates the numerical solution on its step grid.
+    The step that opens (or closes) a contact sees a Jacobian that is only
+    Hölder in time (elastic: `delta^(1/2)`), so its tangent error is of order
+    `(h / t_c)^(3/2)` while its state error is `(h / t_c)^(5/2)`: a step the
+    error control accepts for the solution can be too long for its
+    derivative. Capping the learned entry/exit fractions keeps that error
+    below 1e-4 of the contact's own sensitivity.
+    """
+
+    kappa_max: float = 1e-3
+
+    def adapt_step_size(self, *args):
+        keep, tn, t_next, jump, state, result = super().adapt_step_size(*args)
+        prev_inv, k_in, k_out, *rest = state
+        k_in = jnp.minimum(k_in, self.kappa_max)
+        k_out = jnp.minimum(k_out, self.kappa_max)
+        return keep, tn, t_next, jump, (prev_inv, k_in, k_out, *rest), result
+
+
 def _pairs(n):
     from ._dynamics import _pairs as p
 
@@ -172,7 +194,18 @@ def _pairs(n):
 
 @eqx.filter_jit
 def _solve_ad(
-    scene, F0, t0, ts, tol, entry_fraction, dtmin, *, max_steps, adjoint, formulation
+    scene,
+    F0,
+    t0,
+    ts,
+    tol,
+    entry_fraction,
+    dtmin,
+    *,
+    max_steps,
+    adjoint,
+    formulation,
+    kappa_max=None,
 ):
     """`pidjax._integrate._solve` with a chosen adjoint and formulation.
 
@@ -191,7 +224,10 @@ def _solve_ad(
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     m_eff, R_eff, E_eff = model.contact_constants()
-    controller = ContactAwareController(
+    cls = ContactAwareController if kappa_max is None else TangentController
+    extra = {} if kappa_max is None else {"kappa_max": kappa_max}
+    controller = cls(
+        **extra,
         tol=tol,
         scales=flat.error_scales(),
         t_pulse=t0,
