@@ -10,7 +10,8 @@ Methods:
 - scipy `solve_ivp` (DOP853, LSODA, Radau) on the same independent numba
   right-hand side, split at the end of the pulse, at a ladder of rtol.
 
-Reference: pidjax lawson5 at tol = 1e-13 (checked against dopri8 at 1e-13).
+Reference: pidjax lawson5 at tol = 1e-13 (checked against dopri8 at 1e-13);
+where a pidjax run fails (max_steps / dt_min), the next of REF_CHAIN.
 Error measures, per run, on the 2 kHz samples:
 
 - energy residual `max_t |E_in - (E_PS + E_PID + W_PS + W_vis + W_f)| / E_in`;
@@ -52,12 +53,54 @@ import numpy as np  # noqa: E402
 
 import pidjax  # noqa: E402
 
+
+def _source_stamp():
+    """(git commit, sha256 of pidjax/*.py): which pidjax a run measured."""
+    import glob
+    import hashlib
+    import subprocess
+
+    pkg = os.path.dirname(os.path.abspath(pidjax.__file__))
+    h = hashlib.sha256()
+    for f in sorted(glob.glob(os.path.join(pkg, "*.py"))):
+        with open(f, "rb") as fh:
+            h.update(fh.read())
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=pkg, capture_output=True,
+            text=True, check=False,
+        ).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "."], cwd=pkg, capture_output=True,
+            text=True, check=False,
+        ).stdout.strip()  # fmt: skip
+    except OSError:
+        commit, dirty = "", ""
+    return (commit or "unknown") + ("+dirty" if dirty else ""), h.hexdigest()[:12]
+
+
+SOURCE_AT_IMPORT = _source_stamp()
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _baselines as B  # noqa: E402
 
 FS = 2000.0  # sampling rate of every method's output [Hz]
 VEL_WINDOW = 0.2  # velocity error window [s]
 REF_TOL = 1e-13
+# Reference: the first of these that succeeds; the reference check: the first
+# other one that succeeds (kind, solver or scipy method, tol or rtol).
+REF_CHAIN = (("pidjax", "lawson5", REF_TOL), ("pidjax", "dopri8", REF_TOL),
+             ("scipy", "DOP853", 1e-13))  # fmt: skip
+REF_CHECKS = (("pidjax", "dopri8", REF_TOL), ("pidjax", "dopri8", 1e-12),
+              ("scipy", "DOP853", 1e-13), ("pidjax", "lawson5", REF_TOL),
+              ("pidjax", "dopri8", 1e-11))  # fmt: skip
+# Step budget of every pidjax run (simulate's default is 4e6): the largest
+# successful run here takes about 1.5e5 steps; a run that stalls fails faster.
+# (--smoke: 5e4; its runs take at most about 1.5e4.)
+MAX_STEPS = 1_000_000
+# pidjax settings the cross-check tries, tightest first: the first that succeeds.
+XCHECK_PIDJAX = (("lawson5", 1e-13), ("lawson5", 1e-12), ("dopri8", 1e-12),
+                 ("dopri8", 1e-11), ("lawson5", 1e-9))  # fmt: skip
 PERTURB = (-1e-8, -1e-9, -1e-10, 1e-10, 1e-9, 1e-8)
 GOAL_RES, GOAL_S = 1e-8, 0.04  # issue 5: residual <= 1e-8 in <= 0.04 s
 
@@ -117,25 +160,31 @@ def _ts(t_end):
     return np.linspace(0.0, t_end, int(round(t_end * FS)) + 1)
 
 
-def _timed(fn, repeats, budget=1.5, most=15):
-    """(result of the last call, median wall s, compile s = first - median, runs).
+def _timed(fn, repeats, budget=1.5, most=15, good=lambda out: True):
+    """(last result, median wall s, compile s = first - median, runs, median CPU s).
 
     After the first call, `repeats` timed calls, and more (up to `most`) while
     the timed calls took less than `budget` s in all: cheap runs get more
-    repeats, which damps the noise of a shared 2-core machine.
+    repeats, which damps the noise of a shared 2-core machine. A first call
+    whose result is not `good` (a failed solve) is not repeated: its time is
+    returned, with 0 runs. The CPU time (`time.process_time`, all threads of
+    this process) is what the run cost regardless of what else the machine runs.
     """
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     out = fn()
-    first = time.perf_counter() - t
-    walls = []
+    first, first_cpu = time.perf_counter() - t, time.process_time() - c
+    if not good(out):
+        return out, first, 0.0, 0, first_cpu
+    walls, cpus = [], []
     while len(walls) < repeats or (
         repeats > 1 and len(walls) < most and sum(walls) < budget
     ):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         walls.append(time.perf_counter() - t)
-    med = statistics.median(walls) if walls else first
-    return out, med, max(first - med, 0.0), len(walls)
+        cpus.append(time.process_time() - c)
+    med = statistics.median(walls)
+    return out, med, max(first - med, 0.0), len(walls), statistics.median(cpus)
 
 
 # --------------------------------------------------------------------------
@@ -150,9 +199,21 @@ def _pidjax_run(case, solver, tol, F0=None):
         tol=tol,
         solver=solver,
         fs=FS,
+        throw=False,
+        max_steps=MAX_STEPS,
     )
     jax.block_until_ready(sol.z_dot)
     return sol
+
+
+def _result(sol):
+    """'successful' or the diffrax failure (e.g. max_steps_reached)."""
+    try:
+        from pidjax._integrate import result_name
+
+        return result_name(sol.stats.result)
+    except ImportError:  # pragma: no cover - private helper moved
+        return "successful" if bool(sol.ok) else "failed"
 
 
 def _pidjax_measures(sol):
@@ -166,6 +227,8 @@ def _pidjax_measures(sol):
         "rejected": int(sol.stats.rejected_steps),
         "nfev": None,
         "impacts": int(sol.stats.impacts),
+        "ok": bool(sol.ok),
+        "result": _result(sol),
     }
 
 
@@ -203,12 +266,14 @@ def _errors(meas, ref, ts):
 
 
 def _row(method, setting, timing, meas, ref, ts):
-    wall, comp, runs = timing
+    wall, comp, runs, cpu = timing
     row = {"method": method, "setting": setting, "wall_s": wall, "compile_s": comp}
     row["runs"] = runs
+    row["cpu_s"] = cpu
     row.update({k: meas[k] for k in ("residual", "steps", "rejected", "nfev", "impacts")})
     row.update(_errors(meas, ref, ts))
     row["ok"] = bool(meas.get("ok", True))
+    row["result"] = meas.get("result")
     return row
 
 
@@ -219,6 +284,7 @@ def _failed_row(method, setting, message):
         "setting": setting,
         "wall_s": nan,
         "compile_s": nan,
+        "cpu_s": nan,
         "runs": 0,
         "residual": nan,
         "steps": None,
@@ -237,47 +303,90 @@ def _failed_row(method, setting, message):
 # One case.
 
 
+_MEASURE_CACHE = {}
+
+
+def _measure(case, kind, name, tol, F0=None):
+    """Measures of one untimed run: pidjax (`name` = solver) or scipy (method).
+    Cached, so a failing reference candidate is not run twice."""
+    key = (case.key, case.t_end, kind, name, tol, F0)
+    if key not in _MEASURE_CACHE:
+        _MEASURE_CACHE[key] = _measure_uncached(case, kind, name, tol, F0)
+    return _MEASURE_CACHE[key]
+
+
+def _measure_uncached(case, kind, name, tol, F0):
+    if kind == "pidjax":
+        return _pidjax_measures(_pidjax_run(case, name, tol, F0=F0))
+    prob = case.problem(F0)
+    return _baseline_measures(
+        prob, B.scipy_solve(prob, _ts(case.t_end), method=name, rtol=tol)
+    )
+
+
+def _label(kind, name, tol):
+    return f"{kind} {name} {'tol' if kind == 'pidjax' else 'rtol'}={tol:g}"
+
+
 def run_case(case, settings, repeats, log):
     ts = _ts(case.t_end)
     log(f"\n== {case.label}")
-    t = time.perf_counter()
-    ref_sol = _pidjax_run(case, "lawson5", REF_TOL)
-    ref = _pidjax_measures(ref_sol)
+    out = {"case": case.__dict__, "reference_failures": [], "reference_check_failures": []}
+
+    # Reference: the first of REF_CHAIN that succeeds (failures are kept).
+    for spec in REF_CHAIN:
+        t = time.perf_counter()
+        ref = _measure(case, *spec)
+        if ref["ok"]:
+            break
+        out["reference_failures"].append(f"{_label(*spec)}: {ref.get('result', 'failed')}")
+        log(f"reference {_label(*spec)} failed: {ref.get('result', 'failed')}")
+    else:
+        raise RuntimeError(f"{case.label}: no reference run succeeded")
+    ref_spec = spec
     log(
-        f"reference lawson5 tol={REF_TOL:g}: {time.perf_counter() - t:.2f} s (first call), "
+        f"reference {_label(*spec)}: {time.perf_counter() - t:.2f} s (first call), "
         f"residual {ref['residual']:.2e}, decay {ref['decay']:.5f} s, "
         f"bandwidth {ref['bandwidth']:.5f} rad/s, impacts {ref['impacts']}"
     )
-    out = {
-        "case": case.__dict__,
-        "reference": {k: v for k, v in ref.items() if k != "z_dot"},
-    }
+    out["reference"] = {k: v for k, v in ref.items() if k != "z_dot"}
+    out["reference"]["label"] = _label(*spec)
 
-    # Reference self-check: an independent high-order pidjax solver at the same tol.
-    chk = _pidjax_measures(_pidjax_run(case, "dopri8", REF_TOL))
-    out["reference_check"] = {"solver": "dopri8", "tol": REF_TOL, **_errors(chk, ref, ts)}
-    out["reference_check"]["residual"] = chk["residual"]
-    rc = out["reference_check"]
+    # Reference check: the first other method of REF_CHECKS that succeeds.
+    for spec in REF_CHECKS:
+        if spec == ref_spec:
+            continue
+        chk = _measure(case, *spec)
+        if chk["ok"]:
+            rc = {"label": _label(*spec), **_errors(chk, ref, ts)}
+            break
+        msg = f"{_label(*spec)}: {chk.get('result', 'failed')}"
+        out["reference_check_failures"].append(msg)
+        log(f"reference check {msg}")
+    else:
+        nan = math.nan
+        rc = {"label": "none succeeded", "vel_err": nan, "decay_err": nan, "bw_err": nan}
+    rc["residual"] = chk["residual"]
+    out["reference_check"] = rc
     log(
-        f"reference check dopri8 tol={REF_TOL:g}: vel {rc['vel_err']:.1e}, "
+        f"reference check {rc['label']}: vel {rc['vel_err']:.1e}, "
         f"decay {rc['decay_err']:.1e}, bandwidth {rc['bw_err']:.1e}"
     )
 
-    # Chaos floor: F0 perturbed.
+    # Chaos floor: the reference method with F0 perturbed.
     ens = []
     for eps in settings["perturb"]:
-        m = _pidjax_measures(_pidjax_run(case, "lawson5", REF_TOL, F0=case.F0 * (1 + eps)))
-        ens.append({"eps": eps, **_errors(m, ref, ts)})
+        m = _measure(case, *ref_spec, F0=case.F0 * (1 + eps))
+        ens.append({"eps": eps, "ok": m["ok"], **_errors(m, ref, ts)})
     out["floor"] = {
         k: max((e[k] for e in ens), default=math.nan)
         for k in ("vel_err", "decay_err", "bw_err")
     }
     out["ensemble"] = ens
     # Bands below which differences are not meaningful: for the velocity, the
-    # reference's own error (dopri8 vs lawson5 at 1e-13; the 0.2-s velocity
-    # responds linearly to a perturbation, so the ensemble gives no floor);
-    # for decay time and bandwidth, the larger of the chaos spread and that.
-    rc = out["reference_check"]
+    # reference's own error (the reference check; the 0.2-s velocity responds
+    # linearly to a perturbation, so the ensemble gives no floor); for decay
+    # time and bandwidth, the larger of the chaos spread and that.
     out["band"] = {
         "vel_err": rc["vel_err"],
         "decay_err": max(out["floor"]["decay_err"], rc["decay_err"]),
@@ -291,7 +400,11 @@ def run_case(case, settings, repeats, log):
     rows = []
     for solver, tols in settings["pidjax"].items():
         for tol in tols:
-            sol, *timing = _timed(lambda: _pidjax_run(case, solver, tol), repeats)  # noqa: B023
+            sol, *timing = _timed(
+                lambda: _pidjax_run(case, solver, tol),  # noqa: B023
+                repeats,
+                good=lambda sol: bool(sol.ok),
+            )
             rows.append(
                 _row(
                     f"pidjax {solver}",
@@ -342,7 +455,8 @@ def crosscheck(log, window=0.2):
     """PS velocity over [0, window] s, 1 granule Config 1, 5 kN (and 3 granules).
 
     The independent model integrated by scipy DOP853 at rtol 1e-13 (1D) and
-    1e-12 (2D), and by the paper's RK4, against pidjax lawson5 at tol 1e-13.
+    1e-12 (2D), and by the paper's RK4, against pidjax lawson5 at tol 1e-13
+    (or the first setting of XCHECK_PIDJAX that succeeds).
     """
     res = {}
     for key, case, rtol in (
@@ -350,10 +464,22 @@ def crosscheck(log, window=0.2):
         ("g3_5k", Case("x", "x", 3, 1, 5e3, window / 2), 1e-12),
     ):
         ts = _ts(case.t_end)
-        sol = _pidjax_run(case, "lawson5", REF_TOL)
+        failed = []
+        for solver, tol in XCHECK_PIDJAX:
+            sol = _pidjax_run(case, solver, tol)
+            if bool(sol.ok):
+                break
+            failed.append(f"{solver} tol={tol:g}: {_result(sol)}")
+            log(f"cross-check {key}: pidjax {failed[-1]}")
         zr = np.asarray(sol.z_dot)
         prob = case.problem()
-        d = {"window_s": case.t_end, "pidjax_residual": float(sol.energy_residual)}
+        d = {
+            "window_s": case.t_end,
+            "pidjax": f"{solver} tol={tol:g}",
+            "pidjax_tol": tol,
+            "pidjax_failed": failed,
+            "pidjax_residual": float(sol.energy_residual),
+        }
         tight = B.scipy_solve(prob, ts, method="DOP853", rtol=rtol)
         for name, run in (
             (f"scipy DOP853 rtol={rtol:g}", tight),
@@ -386,18 +512,20 @@ def _fmt_row(r):
     steps = "-" if r["steps"] is None else str(r["steps"])
     if r["rejected"]:
         steps += f" (+{r['rejected']} rej)"
-    setting = r["setting"] + ("" if r["ok"] else " **FAILED**")
+    why = f" ({r['result']})" if r.get("result") not in (None, "successful") else ""
+    setting = r["setting"] + ("" if r["ok"] else f" **FAILED**{why}")
     return (
-        f"| {r['method']} | {setting} | {r['wall_s']:.4f} | {r['runs']} "
+        f"| {r['method']} | {setting} | {r['wall_s']:.4f} "
+        f"| {r.get('cpu_s', math.nan):.4f} | {r['runs']} "
         f"| {r['compile_s']:.2f} | {_g(r['residual'])} | {_g(r['vel_err'])} "
         f"| {_g(r['decay_err'])} | {_g(r['bw_err'])} | {steps} | {_g(r['nfev'], 'd')} |"
     )
 
 
 HEADER = (
-    "| method | setting | median wall s | n | compile s | residual "
+    "| method | setting | median wall s | median CPU s | n | compile s | residual "
     "| velocity err (0.2 s) | decay-time err | bandwidth err | steps | f evals |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 # Accuracy criteria of the summary: (measure, bound).
@@ -413,6 +541,14 @@ GROUPS = (
 def _best(rows, prefix, key, bound):
     ok = [r for r in rows if r["method"].startswith(prefix) and r["ok"] and r[key] <= bound]
     return min(ok, key=lambda r: r["wall_s"]) if ok else None
+
+
+def _ratios(slow, fast):
+    """'wall ratio (CPU ratio)' of two rows."""
+    txt = f"{slow['wall_s'] / fast['wall_s']:.1f}"
+    if slow.get("cpu_s") and fast.get("cpu_s"):
+        txt += f" (CPU x{slow['cpu_s'] / fast['cpu_s']:.1f})"
+    return txt
 
 
 def summary(case_out):
@@ -434,7 +570,7 @@ def summary(case_out):
             if b is None:
                 parts.append(f"{g}: none")
                 continue
-            ratio = f", x{b['wall_s'] / pj['wall_s']:.1f}" if pj and b is not pj else ""
+            ratio = f", x{_ratios(b, pj)}" if pj and b is not pj else ""
             parts.append(f"{g}: {b['setting']} {b['wall_s']:.3f} s{ratio}")
             if g.startswith("pidjax (any"):
                 parts[-1] = f"{g}: {b['method'][7:]} {b['setting']} {b['wall_s']:.3f} s"
@@ -469,12 +605,12 @@ def goal_check(results):
         if paper is not None:
             txt += (
                 f"; the paper's scheme {paper['wall_s']:.3f} s (residual "
-                f"{paper['residual']:.1e}): x{paper['wall_s'] / pj['wall_s']:.1f}"
+                f"{paper['residual']:.1e}): x{_ratios(paper, pj)}"
             )
         if sp is not None:
             txt += (
                 f"; scipy's best {sp['method'][6:]} {sp['setting']} {sp['wall_s']:.3f} s: "
-                f"x{sp['wall_s'] / pj['wall_s']:.1f} (goal: x20)"
+                f"x{_ratios(sp, pj)} (goal: x20)"
             )
         lines.append(txt)
     return lines
@@ -489,9 +625,20 @@ def write_markdown(path, results, meta):
         + f"` on {meta['date']} ({meta['machine']}); jax {jax.__version__}, "
         f"numba {meta['numba']}, scipy {meta['scipy']}; medians of n >= "
         f"{meta['repeats']} timed runs after a first call (n: column; cheap runs get "
-        f"more, up to 15 or 1.5 s); whole run {meta['total_s']:.0f} s.",
+        f"more, up to 15 or 1.5 s); whole run {meta['total_s']:.0f} s. pidjax at "
+        f"commit {meta.get('pidjax_commit', '?')} (sources sha256 "
+        f"{meta.get('pidjax_sha', '?')}"
+        + (
+            "; pidjax sources on disk changed during the run: the run used the "
+            "modules imported at its start, whose hash this is"
+            if meta.get("pidjax_changed_during_run")
+            else ""
+        )
+        + ").",
         "",
-        "Errors against pidjax lawson5 at tol = 1e-13, on 2 kHz samples: energy "
+        "Errors against each case's reference (pidjax lawson5 at tol = 1e-13; where "
+        "that fails, the next of pidjax dopri8 tol = 1e-13 and scipy DOP853 rtol = "
+        "1e-13 on the independent model that succeeds), on 2 kHz samples: energy "
         "residual `max_t |E_in - (E_PS + E_PID + W_PS + W_vis + W_f)| / E_in`; PS "
         "velocity `max |z' - z'_ref| / max |z'_ref|` over the first 0.2 s; relative "
         "decay-time (`decay_time_ps`) and bandwidth (`bandwidth_ps`) errors. "
@@ -500,7 +647,8 @@ def write_markdown(path, results, meta):
         "`scipy` runs call the numba right-hand side through Python; "
         "`paper RK4` is the whole loop in numba (`sweeps/_baselines.py`). "
         "n = timed runs behind the median. Floors: for the velocity, the "
-        "reference's own error (dopri8 vs lawson5, both at 1e-13); for decay time "
+        "reference's own error (another solver at a tight tol, e.g. dopri8 at "
+        "1e-13, against the reference); for decay time "
         "and bandwidth, the larger of that and the spread over runs with F0 "
         "perturbed by relative +-1e-10, +-1e-9, +-1e-8 (chaos).",
         "",
@@ -515,9 +663,13 @@ def write_markdown(path, results, meta):
         out += [
             f"## {case['label']}",
             "",
-            f"Reference: residual {ref['residual']:.1e}, decay time {ref['decay']:.5f} s, "
-            f"bandwidth {ref['bandwidth']:.5f} rad/s, {ref['impacts']} impacts, "
-            f"{ref['steps']} steps. dopri8 at the same tol differs by "
+            f"Reference {ref['label']}: residual {ref['residual']:.1e}, "
+            f"decay time {ref['decay']:.5f} s, bandwidth {ref['bandwidth']:.5f} rad/s, "
+            f"{_g(ref['impacts'], 'd')} impacts, {_g(ref['steps'], 'd')} steps"
+            + "".join(f"; reference failed: {f}" for f in c.get("reference_failures", []))
+            + f". Reference check {chk['label']}"
+            + "".join(f" (after {f})" for f in c.get("reference_check_failures", []))
+            + " differs by "
             f"{chk['vel_err']:.1e} (velocity), {chk['decay_err']:.1e} (decay), "
             f"{chk['bw_err']:.1e} (bandwidth). Chaos floor (F0 perturbed by "
             f"1e-10 ... 1e-8): velocity {fl['vel_err']:.1e}, decay time "
@@ -534,7 +686,10 @@ def write_markdown(path, results, meta):
     out += ["## Physics cross-check (independent implementation vs pidjax)", ""]
     for k, d in results["crosscheck"].items():
         out.append(
-            f"- `{k}` over the first {d['window_s']} s: "
+            f"- `{k}` over the first {d['window_s']} s, against pidjax "
+            f"{d.get('pidjax', 'lawson5 tol=1e-13')}"
+            + "".join(f" (after {f})" for f in d.get("pidjax_failed", []))
+            + ": "
             + "; ".join(
                 f"{n}: velocity {v['vel_err']:.1e}, residual {v['residual']:.1e}"
                 for n, v in d.items()
@@ -674,6 +829,8 @@ def main(argv=None):
     cases = SMOKE_CASES if args.smoke else FULL_CASES
     settings = dict(SMOKE_SETTINGS if args.smoke else FULL_SETTINGS)
     settings["perturb"] = (-1e-9, 1e-9) if args.smoke else PERTURB
+    global MAX_STEPS
+    MAX_STEPS = 50_000 if args.smoke else MAX_STEPS
 
     def log(s):
         print(s, flush=True)
@@ -695,6 +852,9 @@ def main(argv=None):
         "numba": numba.__version__,
         "scipy": scipy.__version__,
         "total_s": time.perf_counter() - t_start,
+        "pidjax_commit": SOURCE_AT_IMPORT[0],
+        "pidjax_sha": SOURCE_AT_IMPORT[1],
+        "pidjax_changed_during_run": _source_stamp()[1] != SOURCE_AT_IMPORT[1],
     }
     results["meta"] = meta
     name = "work_precision_smoke" if args.smoke and args.out is None else "work_precision"
