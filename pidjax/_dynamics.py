@@ -275,7 +275,6 @@ class Model1D(_ModelBase):
         delta, delta_dot, A, m_eff, _, n = self._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
         f_left, f_right, f_pair = nf.total[:N], nf.total[N : 2 * N], nf.total[2 * N :]
-        i, j = _pairs(N)
         force = f_left - f_right
         force = force - _pair_incidence(N).T @ (f_pair * n)
         F_d = jnp.sum(f_right - f_left)  # reaction of the granules on the walls
@@ -431,7 +430,6 @@ class Model2D(_ModelBase):
         force_c = -nf.total[:, None] * normal - fr[:, None] * tangent
         n_w = 4 * N
         force_w = force_c[:n_w].reshape(4, N, 2)
-        i, j = _pairs(N)
         force = jnp.sum(force_w, axis=0)
         B = _pair_incidence(N)
         force = force + B.T @ force_c[n_w:]
