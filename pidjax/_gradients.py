@@ -1,0 +1,661 @@
+"""Pathwise derivatives of the paper's measures through the solve (issue 7, part 1).
+
+What is differentiated. `simulate_ad` is `simulate` with a chosen AD mode:
+the derivative returned is that of the *numerical* solution, on its own
+adaptive step grid (step sizes are excluded from differentiation), of every
+output of `pidjax.metrics`, with respect to any array leaf of the scene (the
+clearances `d0`, `dv`, the material constants `E`, `alpha_n`, `mu`, ...) and
+to the shock amplitude `F0`. Two measures make that derivative a good one
+(both measured, see docs/gradients.md):
+
+1. *Impulse-corrected velocities* (`ImpulseFlatModel`, 1D scenes). The
+   damping force `gamma delta^(1/4) delta'` has a `delta^(-3/4)` Jacobian at
+   contact onset: with the raw formulation a stage just past an onset
+   multiplies tangents by ~1e15 (measured: d r_pid / d d0 = -6e19 /m against a
+   finite difference of -5.8e4 /m, 1 granule, 5 kN, 0.1 s). Integrating
+   `u = v - B Q / m` with `Q = (4/5) gamma delta^(5/4)` instead leaves every
+   Jacobian bounded; the solution is the same ODE solution.
+2. *Step ends that move with contact events* (`TangentController`). On a
+   frozen grid a change of a parameter slides each onset through the stages
+   of the step that opens the contact, and the derivative was wrong by 10 %
+   (same case). Step ends inside an event step carry the tangent of the
+   predicted event time, and entry and exit steps are kept to 1e-4 of the
+   Hertz time: then 1e-4 against central differences.
+
+2D scenes have no impulse formulation yet: they use the raw formulation
+with moving step ends (see docs/gradients.md for what that gives).
+
+Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
+one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
+`mode="reverse"` (jax.grad / jacrev) uses diffrax's
+`RecursiveCheckpointAdjoint(checkpoints)`. Both give the same numbers
+(tested to 1e-9 relative).
+
+Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
+the horizon and impact count (`gradient_growth`, docs/figures/
+gradient_growth.png); over long horizons they are exact derivatives of a
+function that is useless to optimise. Use them where the objective is
+smooth (short horizons, few impacts), or average over an ensemble.
+
+Public: `measure_grad`, `measure_fn`, `simulate_ad`, `MeasureGrad`,
+`ForwardAdjoint`, `DIFFERENTIABLE_MEASURES`.
+"""
+
+from __future__ import annotations
+
+import functools as ft
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+from diffrax._adjoint import _inner_loop, _outer_loop
+
+from ._contact import _safe_pow
+from ._controller import ContactAwareController
+from ._dynamics import FlatModel, HalfSineShock, Model1D, _pairs, make_model
+from ._energy import ledger_from_states
+from ._integrate import Solution, SolverStats
+from ._metrics import METRIC_KEYS, metrics
+from ._scene import Scene1D
+from ._solver import LawsonDopri5
+
+# The float-valued metrics (solver counts have no derivative).
+DIFFERENTIABLE_MEASURES = tuple(
+    k for k in METRIC_KEYS if k not in ("steps", "rejected_steps", "impacts")
+)
+
+
+class ForwardAdjoint(diffrax.AbstractAdjoint):
+    """Forward-mode (jax.jvp) differentiation of `diffeqsolve`: a plain while loop.
+
+    diffrax 0.6.0's `RecursiveCheckpointAdjoint` is a `custom_vjp` (no jvp) and
+    `DirectAdjoint` nests bounded loops of depth log16(max_steps). This one
+    runs the solve in a `lax.while_loop`, which jvp differentiates at the cost
+    of carrying the tangents; it cannot be reverse-differentiated.
+    """
+
+    def loop(self, *, throw, passed_solver_state, passed_controller_state, **kwargs):
+        del throw, passed_solver_state, passed_controller_state
+        final_state = self._loop(
+            **kwargs,
+            inner_while_loop=ft.partial(_inner_loop, kind="lax"),
+            outer_while_loop=ft.partial(_outer_loop, kind="lax"),
+        )
+        return eqx.internal.nondifferentiable_backward(
+            final_state,
+            msg="ForwardAdjoint supports forward mode only: use mode='reverse'",
+            symbolic=True,
+        )
+
+
+def _stop(tree):
+    """`lax.stop_gradient` on the array leaves of a pytree, other leaves kept."""
+    return jtu.tree_map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
+
+
+class ImpulseFlatModel(eqx.Module):
+    """A 1D model integrated in impulse-corrected velocities (gradient-friendly).
+
+    The damping force of a contact, `D = gamma delta^(1/4) delta'`, is the time
+    derivative of `Q = (4/5) gamma delta^(5/4)`. Its Jacobian carries
+    `delta^(-3/4)`, integrable but unbounded at contact onset: a Runge-Kutta
+    stage just past an onset multiplies tangents by it, and the derivative of
+    the numerical solution (what `jax.grad` returns) is then wrong by O(1) on
+    the step that opens a contact, although the solution itself is accurate.
+    Here the state carries `u = v - B Q / m` (granules and PS) instead of the
+    velocities, so that `u' = (elastic + shock) / m` and `x' = u + B Q / m`:
+    every Jacobian is bounded (worst `delta^(1/4)`). The ledger channels that
+    integrate damping power are corrected the same way (integration by parts):
+    `P~ = P_ps - R_z z'` and `W~ = W_vis - sum Q delta'`. The solution is the
+    same ODE solution; `to_physical` maps back, and every output is physical.
+    """
+
+    flat: FlatModel
+    elastic: Model1D  # the same model with alpha_n = 0: elastic contact forces
+
+    @classmethod
+    def build(cls, model: Model1D):
+        flat, y0 = FlatModel.build(model)
+        scene = model.scene
+        mat = eqx.tree_at(
+            lambda m: m.alpha_n, scene.material, jnp.zeros_like(scene.material.alpha_n)
+        )
+        elastic = Model1D(
+            scene=eqx.tree_at(lambda s: s.material, scene, mat), shock=model.shock
+        )
+        self = cls(flat=flat, elastic=elastic)
+        return self, self.from_physical(y0)
+
+    @property
+    def model(self):
+        return self.flat.model
+
+    @property
+    def flow(self):
+        return self.flat.flow
+
+    @property
+    def scene(self):
+        return self.flat.scene
+
+    def _impulses(self, y):
+        """Per-body damping impulses: granules (N,) [N s], PS [N s]; and Q (C,)."""
+        s = self.scene
+        N = s.n_granules
+        delta, _, A, m_eff, _, n = self.model._candidates(y)
+        gamma = s.material.alpha_n * jnp.sqrt(m_eff * A)
+        Q = 0.8 * gamma * _safe_pow(delta, 1.25)
+        q_left, q_right, q_pair = Q[:N], Q[N : 2 * N], Q[2 * N :]
+        i, j = _pairs(N)
+        imp = (q_left - q_right).at[i].add(-q_pair * n).at[j].add(q_pair * n)
+        return imp, jnp.sum(q_right - q_left), Q
+
+    def _velocities(self, s):
+        """Physical (z', v) of a transformed state pytree."""
+        imp, r_z, _ = self._impulses(s)
+        return s.z_dot + r_z / self.scene.ps.m, s.vel + imp / self.scene.masses
+
+    def to_physical_tree(self, yt):
+        s = self.flat.unravel(yt)
+        z_dot, vel = self._velocities(s)
+        _, r_z, Q = self._impulses(s)
+        y = eqx.tree_at(lambda t: (t.z_dot, t.vel), s, (z_dot, vel))
+        _, delta_dot, *_ = self.model._candidates(y)
+        return eqx.tree_at(
+            lambda t: (t.P_ps, t.W_vis),
+            y,
+            (s.P_ps + r_z * z_dot, s.W_vis + jnp.sum(Q * delta_dot)),
+        )
+
+    def to_physical(self, yt):
+        return jax.flatten_util.ravel_pytree(self.to_physical_tree(yt))[0]
+
+    def from_physical(self, y_flat):
+        y = self.flat.unravel(y_flat)
+        imp, r_z, Q = self._impulses(y)
+        _, delta_dot, *_ = self.model._candidates(y)
+        s = eqx.tree_at(
+            lambda t: (t.z_dot, t.vel, t.P_ps, t.W_vis),
+            y,
+            (
+                y.z_dot - r_z / self.scene.ps.m,
+                y.vel - imp / self.scene.masses,
+                y.P_ps - r_z * y.z_dot,
+                y.W_vis - jnp.sum(Q * delta_dot),
+            ),
+        )
+        return jax.flatten_util.ravel_pytree(s)[0]
+
+    def interaction(self, t, yt):
+        s = self.flat.unravel(yt)
+        ps = self.scene.ps
+        imp, r_z, Q = self._impulses(s)
+        y = self.to_physical_tree(yt)
+        g = self.model.interaction(t, y)  # full forces (accelerations)
+        g_el = self.elastic.interaction(t, y)  # elastic contact forces + shock
+        z_acc = g.z_dot - (ps.K * y.z + ps.C * y.z_dot) / ps.m
+        acc = eqx.tree_at(lambda a: (a.z_dot, a.vel), y, (z_acc, g.vel))
+        _, delta_ddot, *_ = self.model._candidates(acc)  # linear in (z', v)
+        out = eqx.tree_at(
+            lambda a: (a.z, a.z_dot, a.pos, a.vel, a.E_in, a.P_ps, a.W_vis),
+            g,
+            (
+                r_z / ps.m,
+                g_el.z_dot - ps.C * r_z / ps.m**2,
+                imp / self.scene.masses,
+                g_el.vel,
+                g.E_in,
+                g_el.P_ps - r_z * z_acc,
+                -jnp.sum(Q * delta_ddot),
+            ),
+        )
+        return jax.flatten_util.ravel_pytree(out)[0]
+
+    def vector_field(self, t, yt):
+        lin = jax.flatten_util.ravel_pytree(self.model.linear_part(self.flat.unravel(yt)))[
+            0
+        ]
+        return lin + self.interaction(t, yt)
+
+    def free_flow(self, yt, h):
+        return self.flat.flow(yt, h)
+
+    def contact_gaps(self, yt):
+        return self.model.contact_gaps(self.to_physical_tree(yt))
+
+    def gap_acceleration_bound(self, y0, y1, h):
+        return self.model.gap_acceleration_bound(
+            self.to_physical_tree(y0), self.to_physical_tree(y1), h
+        )
+
+    def error_scales(self):
+        return self.flat.error_scales()
+
+
+class TangentController(ContactAwareController):
+    """The contact-aware controller, with step ends that move with contact events.
+
+    The base controller passes every step size through `stop_gradient`, so
+    AD differentiates the numerical solution on a frozen step grid. Across
+    an impact that is a poor derivative: a change of a parameter mostly
+    shifts the impact in time, the tangent inside the contact is then about
+    `z'' dt_on / dp` (10^2 - 10^3 times the final sensitivity), and the
+    frozen grid sees the onset slide through the stages of the step that
+    opens the contact, where the contact law is only Hölder continuous. The
+    result: derivatives wrong by 1e-3 - 1e-2 (measured), not improved by a
+    tighter tolerance.
+
+    Here the value of every step end is unchanged, but the end of a step that
+    contains a predicted onset or exit (linear prediction `g / |g'|` from the
+    step's start, `g` the gap) carries the tangent of that event time, and
+    every other step end carries the tangent of the step's start: inside a
+    contact the grid moves rigidly with the event that opened it, so each
+    stage keeps its place relative to the onset. Free flight is exact on any
+    grid. During the shock pulse the grid is frozen (its end is a fixed step
+    boundary and the pulse is fixed in time).
+    """
+
+    kappa_max: float = 1e-4
+
+    def adapt_step_size(
+        self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+    ):
+        keep, tn, t_next, jump, state, result = super().adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+        )
+        yn = jtu.tree_map(lambda a, b: jnp.where(keep, a, b), y1_candidate, y0)
+        s_k, any_in = _event_in_step(
+            args,
+            tn,
+            yn,
+            jax.lax.stop_gradient(t_next - tn),
+            self.overlap_floor,
+            self.speed_floor,
+        )
+        t_next = t_next + jnp.where(any_in, s_k - jax.lax.stop_gradient(s_k), 0.0)
+        t_next = jnp.where(tn < self.t_pulse, jax.lax.stop_gradient(t_next), t_next)
+        prev_inv, k_in, k_out, *rest = state
+        k_in = jnp.minimum(k_in, self.kappa_max)
+        k_out = jnp.minimum(k_out, self.kappa_max)
+        return keep, tn, t_next, jump, (prev_inv, k_in, k_out, *rest), result
+
+
+def _event_in_step(model, t, y, h, overlap_floor, speed_floor):
+    """Time from t to the earliest contact onset or exit within the next h [s].
+
+    Each gap `g` follows `g + r s + a s^2 / 2` from its rate `r` and its
+    acceleration `a` (the gap rate differentiated along the vector field);
+    the smallest positive root is the predicted event. Resting touches (gap
+    and rate below the floors) are not events. Returns (s, found).
+    """
+    f = model.vector_field(t, y)
+    (g, r), (_, a) = jax.jvp(model.contact_gaps, (y,), (f,))
+    disc = r**2 - 2.0 * a * g
+    sg = jnp.where(g > 0, 1.0, -1.0)
+    denom = -sg * r + jnp.sqrt(jnp.where(disc > 0, disc, 0.0))
+    valid = (disc > 0) & (denom > 0)
+    valid &= ~((jnp.abs(g) < overlap_floor) & (jnp.abs(r) < speed_floor))
+    s = jnp.where(valid, 2.0 * jnp.abs(g) / jnp.where(valid, denom, 1.0), jnp.inf)
+    inside = valid & (jax.lax.stop_gradient(s) < h)
+    s = jnp.where(inside, s, jnp.inf)
+    k = jnp.argmin(jax.lax.stop_gradient(s))
+    found = jnp.any(inside)
+    return jnp.where(found, s[k], 0.0), found
+
+
+@eqx.filter_jit
+def _solve_ad(
+    scene,
+    F0,
+    t0,
+    ts,
+    tol,
+    entry_fraction,
+    dtmin,
+    *,
+    max_steps,
+    adjoint,
+    formulation,
+    track_events=True,
+    kappa_max=1e-4,
+):
+    """`pidjax._integrate._solve` with a chosen adjoint, formulation and controller.
+
+    Controller inputs are passed through `stop_gradient`; with
+    `track_events`, step ends carry only the tangents of event times
+    (`TangentController`).
+    """
+    model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
+    flat, y0 = FlatModel.build(model)
+    if formulation == "impulse":
+        args, y0 = ImpulseFlatModel.build(model)
+        fn = lambda t, y, a: a.to_physical(y)  # noqa: E731
+    else:
+        args = flat
+        fn = lambda t, y, a: y  # noqa: E731
+    solver = LawsonDopri5()
+    term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+    m_eff, R_eff, E_eff = model.contact_constants()
+    cls = TangentController if track_events else ContactAwareController
+    extra = {"kappa_max": kappa_max} if track_events else {}
+    controller = cls(
+        **extra,
+        tol=tol,
+        scales=flat.error_scales(),
+        t_pulse=t0,
+        m_eff=m_eff,
+        R_eff=R_eff,
+        E_eff=E_eff,
+        speed_floor=1e-3 * model.velocity_scale(),
+        overlap_floor=1e-6 * model.length_scale(),
+        entry_fraction=entry_fraction,
+        dtmin=dtmin,
+    )
+    controller = _stop(controller)
+    sol = diffrax.diffeqsolve(
+        term,
+        solver,
+        t0=ts[0],
+        t1=ts[-1],
+        dt0=None,
+        y0=y0,
+        args=args,
+        saveat=diffrax.SaveAt(
+            subs=[diffrax.SubSaveAt(ts=ts, fn=fn)], controller_state=True
+        ),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+        adjoint=adjoint,
+    )
+    states = jax.vmap(flat.unravel)(sol.ys[0])
+    *_, impacts, max_overlap, max_speed = sol.controller_state
+    stats = SolverStats(
+        steps=sol.stats["num_accepted_steps"],
+        rejected_steps=sol.stats["num_rejected_steps"],
+        impacts=impacts,
+        max_overlap=max_overlap,
+        max_impact_speed=max_speed,
+        result=sol.result,
+    )
+    return Solution(
+        ts=ts,
+        z=states.z,
+        z_dot=states.z_dot,
+        positions=states.pos,
+        velocities=states.vel,
+        spins=getattr(states, "spin", None),
+        ledger=ledger_from_states(model, states),
+        stats=stats,
+        scene=scene,
+        F0=F0,
+        t0=t0,
+    )
+
+
+MODES = ("forward", "reverse")
+
+
+def _adjoint(mode: str, checkpoints):
+    if mode == "forward":
+        return ForwardAdjoint()
+    if mode == "reverse":
+        return diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints)
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def simulate_ad(
+    scene,
+    *,
+    F0,
+    t_end: float,
+    t0=1e-3,
+    fs: float = 2000.0,
+    n_samples: int | None = None,
+    tol=1e-9,
+    mode: str = "forward",
+    checkpoints: int | None = None,
+    max_steps: int = 400_000,
+    formulation: str | None = None,
+    track_events: bool = True,
+    entry_fraction=0.05,
+    dtmin=1e-14,
+) -> Solution:
+    """`simulate` for differentiation: a `Solution` whose derivatives are good.
+
+    Same physics and sampling as `pidjax.simulate`; never raises on a failed
+    solve (check `sol.ok`, also under jit). Differentiate the returned arrays
+    with `jax.jvp`/`jax.jacfwd` (`mode="forward"`) or `jax.grad`/`jax.vjp`
+    (`mode="reverse"`); the other direction raises.
+
+    Args:
+        scene: a `Scene1D` or `Scene2D`, whose array leaves may be traced.
+        F0: shock amplitude [N] (may be traced).
+        t_end: horizon [s] (may be traced when `n_samples` is given).
+        t0: shock duration [s].
+        fs: sampling rate [Hz]; samples at 0, 1/fs, ... (ignored with `n_samples`).
+        n_samples: if given, `n_samples` samples evenly on [0, t_end]: one
+            compilation serves every horizon.
+        tol: nondimensional local error tolerance [-] (as `simulate`).
+        mode: "forward" or "reverse".
+        checkpoints: reverse mode only: checkpoints of
+            `diffrax.RecursiveCheckpointAdjoint` (None: log2(max_steps)-ish,
+            diffrax's default). Memory ~ checkpoints x state size.
+        max_steps: step budget (sets the reverse-mode checkpoint default).
+        formulation: "impulse" (1D default: impulse-corrected velocities,
+            bounded Jacobians at onset) or "standard" (2D default: the raw
+            velocities, as `simulate`).
+        track_events: step ends carry the tangents of contact events
+            (`TangentController`); False differentiates on a frozen grid.
+        entry_fraction: first step into a contact / Hertz time [-].
+        dtmin: smallest step [s].
+
+    Returns:
+        A `Solution` (the 1D impulse formulation returns physical states).
+    """
+    if formulation is None:
+        formulation = "impulse" if isinstance(scene, Scene1D) else "standard"
+    if formulation not in ("impulse", "standard"):
+        raise ValueError(
+            f"formulation must be 'impulse' or 'standard', got {formulation!r}"
+        )
+    if formulation == "impulse" and not isinstance(scene, Scene1D):
+        raise ValueError("formulation='impulse' is implemented for 1D scenes only")
+    dtype = jnp.result_type(float)
+    if n_samples is None:
+        n = int(round(float(t_end) * fs)) + 1
+    else:
+        n = int(n_samples)
+    if n < 2:
+        raise ValueError(f"fewer than 2 samples over t_end = {t_end} s")
+    ts = jnp.linspace(0.0, jnp.asarray(t_end, dtype), n)
+    return _solve_ad(
+        scene,
+        jnp.asarray(F0, dtype),
+        jnp.asarray(t0, dtype),
+        ts,
+        jnp.asarray(tol, dtype),
+        jnp.asarray(entry_fraction, dtype),
+        jnp.asarray(dtmin, dtype),
+        max_steps=max_steps,
+        adjoint=_adjoint(mode, checkpoints),
+        formulation=formulation,
+        track_events=track_events,
+    )
+
+
+def _check_measures(measures):
+    if measures is None:
+        return DIFFERENTIABLE_MEASURES
+    measures = (measures,) if isinstance(measures, str) else tuple(measures)
+    bad = [m for m in measures if m not in DIFFERENTIABLE_MEASURES]
+    if bad:
+        raise ValueError(
+            f"measures {bad} are not differentiable metrics; choose from "
+            f"{DIFFERENTIABLE_MEASURES}"
+        )
+    return measures
+
+
+def measure_fn(scene_fn, *, F0=None, t_end: float, measures=None, envelope="energy", **kw):
+    """A pure function `params -> (measures, aux)` to differentiate or vmap.
+
+    Args:
+        scene_fn: builds the scene from the design parameters other than F0,
+            called as `scene_fn(**params_without_F0)`, e.g.
+            `lambda d0, E: paper_scene(1, 1, d0=d0, E=E)`.
+        F0: shock amplitude [N], unless params has an "F0" entry.
+        t_end: horizon [s].
+        measures: metric keys (default `DIFFERENTIABLE_MEASURES`).
+        envelope: passed to `metrics`.
+        **kw: passed to `simulate_ad` (mode, tol, fs, checkpoints, ...).
+
+    Returns:
+        `f(params) -> (dict measure -> scalar, dict(ok=bool, impacts=int,
+        steps=int))`, with `params` a dict of scalars.
+    """
+    measures = _check_measures(measures)
+
+    def f(params):
+        params = dict(params)
+        amp = params.pop("F0", F0)
+        if amp is None:
+            raise ValueError("F0: pass F0= or an 'F0' entry in params")
+        sol = simulate_ad(scene_fn(**params), F0=amp, t_end=t_end, **kw)
+        m = metrics(sol, envelope=envelope)
+        aux = {"ok": sol.ok, "impacts": sol.stats.impacts, "steps": sol.stats.steps}
+        return {k: m[k] for k in measures}, aux
+
+    return f
+
+
+class MeasureGrad(eqx.Module):
+    """Values and derivatives of measures.
+
+    Attributes:
+        values: measure -> value (units of `pidjax.metrics`).
+        grads: measure -> parameter -> derivative (measure unit per
+            parameter unit, e.g. %/m for d r_pid / d d0).
+        ok: the solve succeeded (if False, nothing here is meaningful).
+        impacts: contact onsets of the run.
+        steps: accepted steps.
+    """
+
+    values: dict
+    grads: dict
+    ok: jax.Array
+    impacts: jax.Array
+    steps: jax.Array
+
+
+@eqx.filter_jit
+def _measure_grad(f, params, mode):
+    if mode == "forward":
+        vals, jac, aux = _jacfwd_with_value(f, params)
+    else:
+        vals, vjp, aux = jax.vjp(f, params, has_aux=True)
+        jac = {}
+        for k in vals:
+            ct = {j: jnp.zeros_like(v) for j, v in vals.items()}
+            ct[k] = jnp.ones_like(vals[k])
+            (jac[k],) = vjp(ct)
+    return MeasureGrad(
+        values=vals, grads=jac, ok=aux["ok"], impacts=aux["impacts"], steps=aux["steps"]
+    )
+
+
+def _jacfwd_with_value(f, params):
+    names = list(params)
+    basis = {
+        k: jnp.stack(
+            [jnp.asarray(i == j, jnp.result_type(float)) for j in range(len(names))]
+        )
+        for i, k in enumerate(names)
+    }
+
+    def jvp(tangent):
+        return jax.jvp(lambda p: f(p), (params,), (tangent,), has_aux=True)
+
+    vals, tans, aux = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
+    grads = {m: {k: tans[m][i] for i, k in enumerate(names)} for m in vals}
+    return vals, grads, aux
+
+
+def measure_grad(
+    scene_fn,
+    params: dict,
+    *,
+    F0=None,
+    t_end: float,
+    measures=None,
+    mode: str = "forward",
+    **kw,
+) -> MeasureGrad:
+    """Values and pathwise derivatives of metrics w.r.t. named design parameters.
+
+    Differentiates `pidjax.metrics(simulate_ad(scene_fn(**params), F0=...))`
+    (see `simulate_ad` for what makes the derivative a good one). Compiled
+    once per (scene_fn object, parameter names, options): reuse the same
+    `scene_fn` object to avoid recompiling.
+
+    Args:
+        scene_fn: builds the scene from the parameters other than "F0", e.g.
+            `lambda d0: pidjax.paper_scene(1, 1, d0=d0)` or
+            `lambda d0, dv, mu: pidjax.paper_scene(3, 1, d0=d0, dv=dv, mu=mu)`.
+        params: dict name -> value (SI), e.g. {"d0": 4e-4, "F0": 5e3}; an
+            "F0" entry is the shock amplitude [N], the rest go to scene_fn.
+        F0: shock amplitude [N] when params has no "F0".
+        t_end: horizon [s].
+        measures: metric keys, default every float metric
+            (`DIFFERENTIABLE_MEASURES`).
+        mode: "forward" (jvp per parameter: best for 1-3 parameters) or
+            "reverse" (one backward pass per measure, checkpointed).
+        **kw: passed to `simulate_ad`: tol, fs, checkpoints, max_steps,
+            track_events, formulation, t0, envelope (to `metrics`).
+
+    Returns:
+        A `MeasureGrad`: `values[m]`, `grads[m][p]`, `ok`, `impacts`, `steps`.
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import pidjax
+        >>> scene_fn = lambda d0: pidjax.paper_scene(1, 1, d0=d0)
+        >>> g = pidjax.measure_grad(scene_fn, {"d0": 4e-4, "F0": 5e3}, t_end=0.05,
+        ...                         measures=["r_pid"])
+        >>> bool(g.ok), sorted(g.grads["r_pid"])
+        (True, ['F0', 'd0'])
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    envelope = kw.pop("envelope", "energy")
+    dtype = jnp.result_type(float)
+    params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
+    f = _MeasureFn(
+        scene_fn,
+        F0,
+        float(t_end),
+        _check_measures(measures),
+        envelope,
+        tuple(sorted(dict(kw, mode=mode).items())),
+    )
+    return _measure_grad(f, params, mode)
+
+
+class _MeasureFn(eqx.Module):
+    """`measure_fn` as a hashable module, so `filter_jit` caches it."""
+
+    scene_fn: object = eqx.field(static=True)
+    F0: object
+    t_end: float = eqx.field(static=True)
+    measures: tuple = eqx.field(static=True)
+    envelope: str = eqx.field(static=True)
+    options: tuple = eqx.field(static=True)
+
+    def __call__(self, params):
+        f = measure_fn(
+            self.scene_fn, F0=self.F0, t_end=self.t_end, measures=self.measures,
+            envelope=self.envelope, **dict(self.options),
+        )  # fmt: skip
+        return f(params)
