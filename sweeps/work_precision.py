@@ -579,15 +579,43 @@ def summary(case_out):
     return lines
 
 
+def _matched(case, rows):
+    """The fastest pidjax run at least as accurate as the paper's own setting,
+    by energy residual and by PS velocity error (the trajectory criterion:
+    a coarse scheme can balance energy well and still be off the path)."""
+    paper = next((r for r in rows if "(paper)" in r["setting"]), None)
+    if paper is None:
+        return []
+    goal = 20 if case["granules"] == 1 else 10
+    out = []
+    for key, name in (("residual", "residual"), ("vel_err", "velocity error (0.2 s)")):
+        bound = paper[key]
+        pj = _best(rows, "pidjax", key, bound)
+        if pj is None:
+            out.append(
+                f"{case['label']}: no pidjax setting matches the paper's {name} {bound:.1e}"
+            )
+            continue
+        out.append(
+            f"{case['label']}, matched {name} <= {bound:.1e} (the paper's scheme, "
+            f"{paper['wall_s']:.3f} s): pidjax {pj['method'][7:]} {pj['setting']} "
+            f"{pj['wall_s']:.3f} s, x{_ratios(paper, pj)} (goal x{goal})"
+        )  # fmt: skip
+    return out
+
+
 def goal_check(results):
     """Issue 5: 1 granule, 10 s, residual <= 1e-8 in <= 0.04 s, >= 20x faster
     than the paper's scheme and than scipy's best."""
     lines = []
     for c in results["cases"]:
         case = c["case"]
-        if case["granules"] != 1 or case["F0"] < 5e3:
+        if case["F0"] < 5e3:
             continue
         rows = c["rows"]
+        lines.extend(_matched(case, rows))
+        if case["granules"] != 1:
+            continue
         pj = _best(rows, "pidjax", "residual", GOAL_RES)
         lw = _best(rows, "pidjax lawson5", "residual", GOAL_RES)
         paper = next((r for r in rows if "(paper)" in r["setting"]), None)
