@@ -1,7 +1,7 @@
-"""Command line: `pidjax run ...` simulates one paper scene and prints its measures.
+"""Command line: `pidjax run` (one paper scene) and `pidjax sweep` (a study).
 
 Exit codes: 0 success; 2 bad input (one line on stderr naming the argument);
-3 the solve failed (step limit, smallest step).
+3 a failed run (a solve that stopped early, failed sweep lanes).
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -17,26 +18,143 @@ import jax
 
 jax.config.update("jax_enable_x64", True)  # float64 on CPU (see README)
 
+EXIT_CODES = """exit codes:
+  0  success
+  2  bad input: one line on stderr naming the argument and the value
+  3  a failed run: a solve that stopped early (step limit, smallest step) or
+     failed sweep lanes; the results are still printed, with ok = false"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: `pidjax run: error: ...` and exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Defaults shown after every option that has one; epilog kept as written."""
+
+    def _get_help_string(self, action):
+        text, default = action.help or "", action.default
+        if default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        if isinstance(default, list):
+            default = ",".join(f"{x:g}" for x in default)
+        return f"{text} (default: {default})"
+
+
+def _progress_wanted() -> bool:
+    return sys.stderr.isatty()
+
+
+class _Elapsed:
+    """A `what ... 12 s` line on stderr while a step runs (on a terminal only)."""
+
+    def __init__(self, what: str):
+        self.what, self.enabled = what, _progress_wanted()
+        self._stop = threading.Event()
+
+    def _tick(self):
+        t = time.perf_counter()
+        while not self._stop.wait(0.5):
+            sys.stderr.write(f"\r{self.what} {time.perf_counter() - t:.0f} s")
+            sys.stderr.flush()
+
+    def __enter__(self):
+        if self.enabled:
+            self._thread = threading.Thread(target=self._tick, daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._stop.set()
+            self._thread.join()
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+
+
+def _add_run_options(p, *, many: bool) -> None:
+    """Options shared by `run` and `sweep`; `many`: comma lists (sweep) for scenes."""
+    p.add_argument(
+        "--granules", type=int, default=1,
+        help="granule count: 0 (PID-less PS), 1, 2 (1D), 3, 5, 8 (2D stacks)",
+    )  # fmt: skip
+    if many:
+        p.add_argument(
+            "--configs", type=_ints, default=[1],
+            help="comma list of initial topologies: 1-3 (1 granule), 1-6 (2), 1 (stacks)",
+        )  # fmt: skip
+        p.add_argument(
+            "--F0", type=_floats, default=[10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4],
+            help="comma list of shock amplitudes [N]",
+        )  # fmt: skip
+        p.add_argument(
+            "--d0",
+            type=_floats,
+            default=None,
+            help="comma list of clearances [m] (default: the paper's)",
+        )
+        p.add_argument(
+            "--dv",
+            type=_floats,
+            default=None,
+            help="comma list of ceiling gaps [m], 2D (default: the paper's)",
+        )
+    else:
+        p.add_argument(
+            "--config", type=int, default=1,
+            help="initial topology: 1-3 (1 granule), 1-6 (2 granules), 1 (stacks)",
+        )  # fmt: skip
+        p.add_argument("--F0", type=float, default=5e3, help="shock amplitude [N]")
+        p.add_argument(
+            "--d0", type=float, default=None, help="clearance [m] (default: the paper's)"
+        )
+        p.add_argument(
+            "--dv",
+            type=float,
+            default=None,
+            help="ceiling gap [m], 2D (default: the paper's)",
+        )
+    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
+    p.add_argument("--t0", type=float, default=1e-3, help="shock duration [s]")
+    p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
+    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
+    p.add_argument(
+        "--solver", default="lawson5", choices=("lawson5", "dopri5", "tsit5", "dopri8"),
+        help="integrator",
+    )  # fmt: skip
+    p.add_argument(
+        "--envelope", default="energy", choices=("energy", "hilbert"),
+        help="PS envelope of the bandwidth (Eq. 7)",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
 
 def _run_parser(sub):
     p = sub.add_parser(
         "run",
         help="simulate one paper scene and print its measures",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Simulate one paper scene under a half-sine shock and print its\n"
+        "measures (SI units).",
+        epilog=EXIT_CODES,
+        formatter_class=_Help,
     )
-    p.add_argument("--granules", type=int, default=1, help="0, 1, 2 (1D), 3, 5, 8 (2D)")
-    p.add_argument("--config", type=int, default=1, help="initial topology")
-    p.add_argument("--F0", type=float, default=5e3, help="shock amplitude [N]")
-    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
-    p.add_argument("--t0", type=float, default=1e-3, help="shock duration [s]")
-    p.add_argument("--d0", type=float, default=None, help="clearance [m] (paper's)")
-    p.add_argument("--dv", type=float, default=None, help="ceiling gap [m] (2D)")
-    p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
-    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
-    p.add_argument("--solver", default="lawson5", help="lawson5, dopri5, tsit5, dopri8")
-    p.add_argument("--envelope", default="energy", help="PS envelope: energy or hilbert")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", default=None, help="write the three-panel figure here")
+    _add_run_options(p, many=False)
+    p.add_argument(
+        "--plot", default=None, help="write the three-panel figure here (PNG, PDF)"
+    )
+    p.add_argument(
+        "--animate", default=None, metavar="PATH",
+        help="write an animation of the granules in the moving container (.gif or .html)",
+    )  # fmt: skip
+    p.add_argument("--frames", type=int, default=150, help="most animation frames [-]")
+    p.add_argument(
+        "--animate-span", type=_floats, default=None, metavar="START,STOP",
+        help="animated window [s] (default: the whole record)",
+    )  # fmt: skip
+    p.add_argument("--fps", type=float, default=15.0, help="animation frame rate [1/s]")
     return p
 
 
@@ -45,18 +163,28 @@ def _cmd_run(args) -> int:
     from pidjax._integrate import result_name
 
     scene = pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
+    if args.animate is not None:
+        if Path(args.animate).suffix.lower() not in (".gif", ".html"):
+            raise ValueError(f"--animate must end in .gif or .html, got {args.animate!r}")
+        if args.frames < 1:
+            raise ValueError(f"--frames must be at least 1, got {args.frames}")
+        if args.animate_span is not None and len(args.animate_span) != 2:
+            raise ValueError(
+                f"--animate-span takes START,STOP [s], got {args.animate_span}"
+            )
     t = time.perf_counter()
-    sol = pidjax.simulate(
-        scene,
-        F0=args.F0,
-        t_end=args.t_end,
-        t0=args.t0,
-        fs=args.fs,
-        tol=args.tol,
-        solver=args.solver,
-        throw=False,
-    )
-    m = {k: float(v) for k, v in pidjax.metrics(sol, envelope=args.envelope).items()}
+    with _Elapsed(f"pidjax: compiling and solving {args.t_end:g} s ..."):
+        sol = pidjax.simulate(
+            scene,
+            F0=args.F0,
+            t_end=args.t_end,
+            t0=args.t0,
+            fs=args.fs,
+            tol=args.tol,
+            solver=args.solver,
+            throw=False,
+        )
+        m = {k: float(v) for k, v in pidjax.metrics(sol, envelope=args.envelope).items()}
     wall = time.perf_counter() - t
     ok = bool(sol.ok)
     out = {
@@ -69,15 +197,29 @@ def _cmd_run(args) -> int:
         **m,
         "wall_time_s": wall,
     }
+    title = f"{args.granules} granule(s), config {args.config}, F0 = {args.F0:g} N"
     if args.plot:
         from .plotting import time_history
 
-        time_history(
-            sol,
-            path=args.plot,
-            title=f"{args.granules} granule(s), config {args.config}, F0 = {args.F0:g} N",
-        )
+        time_history(sol, path=args.plot, title=title)
         out["plot"] = args.plot
+    if args.animate:
+        from tqdm import tqdm
+
+        from .plotting import animate
+
+        with tqdm(total=args.frames, desc="frames", disable=not _progress_wanted(),
+                  leave=False) as bar:  # fmt: skip
+
+            def progress(k, n):
+                bar.total = n
+                bar.update(1)
+
+            animate(
+                sol, args.animate, t_span=args.animate_span, max_frames=args.frames,
+                fps=args.fps, progress=progress, title=title,
+            )  # fmt: skip
+        out["animation"] = args.animate
     if args.json:
         print(json.dumps(out))
     else:
@@ -111,31 +253,31 @@ def _sweep_parser(sub):
     p = sub.add_parser(
         "sweep",
         help="run a study over configs, F0, clearances and ensemble members",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Run a resumable study (configs x d0 x dv x F0 x ensemble members)\n"
+        "and write OUT/sweep.nc (xarray, netCDF); a progress bar shows on stderr.",
+        epilog=EXIT_CODES,
+        formatter_class=_Help,
     )
-    p.add_argument("--granules", type=int, default=1, help="0, 1, 2, 3, 5, 8")
-    p.add_argument("--configs", type=_ints, default=[1], help="comma list, e.g. 1,2,3")
+    _add_run_options(p, many=True)
+    p.add_argument("--ensemble", type=int, default=1, help="members per (scene, F0) [-]")
     p.add_argument(
-        "--F0", type=_floats, default=[10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4],
-        help="comma list of shock amplitudes [N]",
+        "--scale", type=float, default=1e-10, help="relative F0 perturbation of members [-]"
+    )
+    p.add_argument(
+        "--mode", default="map", choices=("map", "vmap"),
+        help="map: one loop per device; vmap: lanes batched in one solve",
     )  # fmt: skip
-    p.add_argument("--d0", type=_floats, default=None, help="comma list of clearances [m]")
-    p.add_argument(
-        "--dv", type=_floats, default=None, help="comma list of ceiling gaps [m]"
-    )
-    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
-    p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
-    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
-    p.add_argument("--ensemble", type=int, default=1, help="members per lane")
-    p.add_argument("--scale", type=float, default=1e-10, help="relative F0 perturbation")
-    p.add_argument("--mode", default="map", help="map (per-device loops) or vmap")
     p.add_argument(
         "--cpu-devices", type=int, default=None,
         help="split the CPU into this many JAX devices (one loop per core)",
     )  # fmt: skip
-    p.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk")
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="lanes per chunk (default: 4 per device)",
+    )
     p.add_argument("--out", required=True, help="output directory (resumable)")
-    p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.add_argument(
         "--coordinator", default=None,
         help="multi-host: host:port of process 0 (calls jax.distributed.initialize)",
@@ -186,10 +328,17 @@ def _cmd_sweep(args) -> int:
         t_end=args.t_end,
         fs=args.fs,
         tol=args.tol,
+        t0=args.t0,
+        solver=args.solver,
+        envelope=args.envelope,
         mode=args.mode,
+        progress=_progress_wanted(),
     )
     if ds is None:  # not process 0 of a multi-host sweep: its chunks are on disk
-        print(f"process {jax.process_index()}: chunks written to {args.out}")
+        if args.json:
+            print(json.dumps({"out": str(args.out), "process": jax.process_index()}))
+        else:
+            print(f"process {jax.process_index()}: chunks written to {args.out}")
         return 0
     n_failed = int((~ds["ok"].values).sum())
     summary = {
@@ -211,14 +360,122 @@ def _cmd_sweep(args) -> int:
     return 0 if n_failed == 0 else 3
 
 
+def _optimize_parser(sub):
+    from ._metrics import METRIC_KEYS
+
+    p = sub.add_parser(
+        "optimize",
+        help="optimize the container (d0, dv) for a smoothed measure (optax Adam)",
+        description="Maximize (or minimize) a measure smoothed over designs scattered\n"
+        "by --sigma (relative), with antithetic score gradients and Adam on box-mapped\n"
+        "parameters; prints the final design and writes the history (JSON).",
+        epilog=EXIT_CODES,
+        formatter_class=_Help,
+    )
+    p.add_argument("--granules", type=int, default=3, help="granule count: 1, 2, 3, 5, 8")
+    p.add_argument("--config", type=int, default=1, help="initial topology")
+    measures = [k for k in METRIC_KEYS if k not in ("steps", "rejected_steps", "impacts")]
+    p.add_argument("--objective", default="r_pid", choices=measures, help="the measure")
+    p.add_argument("--minimize", action="store_true", help="minimize instead of maximize")
+    p.add_argument(
+        "--params", default="d0",
+        help="comma list of design parameters: d0, dv (dv for 3, 5, 8 granules)",
+    )  # fmt: skip
+    p.add_argument("--F0", type=float, default=5e3, help="shock amplitude [N]")
+    p.add_argument("--steps", type=int, default=20, help="optimizer steps [-]")
+    p.add_argument("--pairs", type=int, default=4, help="antithetic pairs per step [-]")
+    p.add_argument("--sigma", type=float, default=0.05, help="relative design scatter [-]")
+    p.add_argument(
+        "--lr", type=float, default=0.2, help="Adam learning rate on the mapped variables"
+    )
+    p.add_argument(
+        "--start", type=_floats, default=None,
+        help="comma list: initial design [m] (default: the paper's)",
+    )  # fmt: skip
+    p.add_argument(
+        "--bounds", type=_floats, default=None, metavar="LO,HI[,LO,HI]",
+        help="box per parameter [m] (default: paper value / 8 to x 4)",
+    )  # fmt: skip
+    p.add_argument(
+        "--dv", type=float, default=None,
+        help="fixed ceiling gap [m] when dv is not optimized (default: the paper's)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the perturbations (default: 0)"
+    )
+    p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
+    p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
+    p.add_argument("--out", default=None, help="write the history here (JSON)")
+    p.add_argument("--plot", default=None, help="write the history figure here (PNG)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    return p
+
+
+def _finite_or_none(x):
+    x = float(x)
+    return x if x == x and abs(x) != float("inf") else None
+
+
+def _cmd_optimize(args) -> int:
+    import optax
+
+    import pidjax
+
+    params = [x.strip() for x in args.params.split(",") if x.strip()]
+    bounds = args.bounds
+    if bounds is not None:
+        if len(bounds) != 2 * len(params):
+            raise ValueError(f"bounds: need LO,HI per parameter, got {args.bounds}")
+        bounds = [bounds[2 * k : 2 * k + 2] for k in range(len(params))]
+    fixed = {"dv": args.dv} if args.dv is not None else None
+    hist = pidjax.optimize_container(
+        (args.granules, args.config), objective=args.objective, params=params,
+        F0=args.F0, optimizer=optax.adam(args.lr), steps=args.steps,
+        maximize=not args.minimize, start=args.start, bounds=bounds, fixed=fixed,
+        sigma=args.sigma, pairs=args.pairs, seed=args.seed,
+        progress=_progress_wanted(), out=args.out, t_end=args.t_end, tol=args.tol,
+    )  # fmt: skip
+    out = {
+        "objective": hist.objective,
+        "maximize": hist.maximize,
+        "params": list(hist.params),
+        "start": hist.design[0].tolist(),
+        "final": hist.final.tolist(),
+        "last_value": float(hist.value[-1]),
+        "last_value_se": _finite_or_none(hist.value_se[-1]),
+        "simulations": int(hist.simulations[-1]),
+        "failed": int(hist.failed[-1]),
+        "wall_time_s": hist.wall_time_s,
+        "history": args.out,
+    }
+    if args.plot:
+        from .plotting import design_history
+
+        design_history(hist, path=args.plot)
+        out["plot"] = args.plot
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>16s} = {v}")
+    if out["failed"]:
+        print(f"pidjax: {out['failed']} simulations failed (left out)", file=sys.stderr)
+        return 3
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pidjax",
-        description="Particle impact dampers on a linear primary structure (SI units).",
+        description="Particle impact dampers on a linear primary structure (SI units).\n"
+        "Each subcommand's --help lists its options with units and defaults.",
+        epilog=EXIT_CODES,
+        formatter_class=_Help,
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _run_parser(sub).set_defaults(func=_cmd_run)
     _sweep_parser(sub).set_defaults(func=_cmd_sweep)
+    _optimize_parser(sub).set_defaults(func=_cmd_optimize)
     return parser
 
 
@@ -233,8 +490,11 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ValueError as e:
-        print(f"pidjax: {e}", file=sys.stderr)
+        print(f"pidjax: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        print(f"pidjax: the run failed: {' '.join(str(e).split())}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -1,12 +1,27 @@
-"""Figures in the paper's layout (Figs. 4, 6, 8, 11); the only module using matplotlib."""
+"""Figures in the paper's layout (Figs. 4, 6, 8, 11) and animations of a run.
+
+The only module using matplotlib. Figures are written headless (Agg) unless
+the caller runs inside a Jupyter kernel or chose a backend with MPLBACKEND:
+there the caller's backend is kept, so figures show inline.
+"""
 
 from __future__ import annotations
 
+import base64
+import io
+import math
+import os
+import sys
+
 import matplotlib
 
-matplotlib.use("Agg")  # files, not windows: runs headless (CLI, CI, notebooks save)
+if "ipykernel" not in sys.modules and "MPLBACKEND" not in os.environ:
+    matplotlib.use("Agg")  # files, not windows: CLI, CI and scripts run headless
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from ._analysis import wavelet_spectrum  # noqa: E402
 
@@ -126,4 +141,301 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
     if path is not None:
         fig.savefig(path, dpi=110)
         plt.close(fig)
+    return fig
+
+
+def frame_indices(n_samples: int, *, ts=None, t_span=None, max_frames: int = 150):
+    """Sample indices shown by `animate`: every k-th sample of a window.
+
+    Args:
+        n_samples: number of samples of the record.
+        ts: sample times [s] (needed only with `t_span`).
+        t_span: (start, stop) [s] of the window; None for the whole record.
+        max_frames: most frames; the window is subsampled by the smallest
+            stride that keeps at most this many.
+
+    Returns:
+        An increasing integer numpy array, at most `max_frames` long.
+
+    Raises:
+        ValueError: `max_frames` < 1, or a window holding no sample.
+    """
+    if max_frames < 1:
+        raise ValueError(f"max_frames must be at least 1, got {max_frames!r}")
+    i0, i1 = 0, n_samples - 1
+    if t_span is not None:
+        t = np.asarray(ts)
+        lo, hi = float(t_span[0]), float(t_span[1])
+        inside = np.flatnonzero((t >= lo) & (t <= hi))
+        if inside.size == 0:
+            raise ValueError(
+                f"t_span: no sample in [{lo}, {hi}] s (record {t[0]} to {t[-1]} s)"
+            )
+        i0, i1 = int(inside[0]), int(inside[-1])
+    stride = max(1, math.ceil((i1 - i0 + 1) / max_frames))
+    return np.arange(i0, i1 + 1, stride)
+
+
+class GranuleAnimation:
+    """The granules in the moving container, frame by frame (from `animate`).
+
+    Attributes:
+        figure: the matplotlib Figure (Agg canvas, not managed by pyplot).
+        frame_indices: the sample index into `sol.ts` of each frame.
+        times: the time of each frame [s].
+        granules: the Circle patches, in granule order (centres and radii in mm).
+        container: the Rectangle of the container [mm].
+        fps: frames per second of the written animation [1/s].
+
+    In a notebook the object shows itself as the animated GIF (`_repr_html_`);
+    `to_jshtml()` gives matplotlib's JavaScript player with controls instead
+    (slower: it redraws the whole figure for every frame).
+    """
+
+    def __init__(self, figure, frame_indices, times, granules, container, update, fps):
+        self.figure = figure
+        self.frame_indices = frame_indices
+        self.times = times
+        self.granules = granules
+        self.container = container
+        self.fps = fps
+        self._update = update
+
+    def __len__(self) -> int:
+        return len(self.frame_indices)
+
+    def update(self, k: int):
+        """Move the artists to frame `k`; returns the changed artists."""
+        return self._update(k)
+
+    def frames(self, progress=None) -> list:
+        """Every frame as a PIL image (the static background is drawn once).
+
+        Args:
+            progress: callable `(frame, n_frames)` called after each frame.
+        """
+        from PIL import Image
+
+        canvas = self.figure.canvas
+        moving = self._update(0)
+        for a in moving:
+            a.set_animated(True)
+        canvas.draw()  # background: everything that does not move
+        background = canvas.copy_from_bbox(self.figure.bbox)
+        images = []
+        try:
+            for k in range(len(self)):
+                canvas.restore_region(background)
+                for a in self._update(k):
+                    self.figure.draw_artist(a)
+                rgba = np.asarray(canvas.buffer_rgba())
+                images.append(Image.fromarray(rgba[..., :3].copy()))
+                if progress is not None:
+                    progress(k + 1, len(self))
+        finally:
+            for a in moving:
+                a.set_animated(False)
+        return images
+
+    def gif_bytes(self, progress=None) -> bytes:
+        """The animation as GIF file contents (Pillow), looping."""
+        images = self.frames(progress)
+        buf = io.BytesIO()
+        images[0].save(
+            buf, format="GIF", save_all=True, append_images=images[1:],
+            duration=1000.0 / self.fps, loop=0,
+        )  # fmt: skip
+        return buf.getvalue()
+
+    def _img_tag(self, data: bytes) -> str:
+        b64 = base64.b64encode(data).decode("ascii")
+        return f'<img src="data:image/gif;base64,{b64}" alt="pidjax animation"/>'
+
+    def save(self, path, progress=None) -> None:
+        """Write `path`: `.gif` (Pillow) or `.html` (a page holding the GIF).
+
+        Raises:
+            ValueError: another suffix.
+        """
+        suffix = os.path.splitext(str(path))[1].lower()
+        if suffix not in (".gif", ".html"):
+            raise ValueError(f"path must end in .gif or .html, got {str(path)!r}")
+        data = self.gif_bytes(progress)
+        if suffix == ".gif":
+            with open(path, "wb") as f:
+                f.write(data)
+        else:
+            with open(path, "w") as f:
+                f.write(
+                    f"<!DOCTYPE html>\n<html><body>{self._img_tag(data)}</body></html>\n"
+                )
+
+    def _repr_html_(self) -> str:
+        return self._img_tag(self.gif_bytes())
+
+    def to_jshtml(self) -> str:
+        """matplotlib's JavaScript player (play, pause, step) as an HTML string."""
+        from matplotlib import animation
+
+        anim = animation.FuncAnimation(
+            self.figure, self._update, frames=len(self), interval=1000.0 / self.fps,
+            blit=False, cache_frame_data=False,
+        )  # fmt: skip
+        return anim.to_jshtml(fps=self.fps, default_mode="loop")
+
+
+def animate(
+    sol,
+    path=None,
+    *,
+    t_span=None,
+    max_frames: int = 150,
+    fps: float = 15.0,
+    dpi: float = 80.0,
+    title=None,
+    progress=None,
+) -> GranuleAnimation:
+    """Animation of the granules in the moving container, with the PS trace.
+
+    Top: the container (its left wall at the PS displacement z(t), in 2D its
+    floor at y = 0) and every granule as a circle of its true radius at its
+    lab-frame centre (`sol.positions`), in millimetres, to scale. A 1D scene
+    is drawn as a channel of height `2 max(radii)` with the centres on its
+    mid-line. Bottom: z(t) [mm] with a marker at the frame's time.
+
+    Frames are every k-th sample of the window (`frame_indices`), at most
+    `max_frames`, so a 10-s record animates in seconds. The PS oscillates at
+    about 10 Hz: for motion the eye can follow, animate a short window
+    (`t_span=(0.0, 0.5)`) rather than the whole record.
+
+    Args:
+        sol: a `Solution` (1D or 2D scene).
+        path: where to write it: `.gif` (Pillow) or `.html` (a page holding
+            the GIF); None writes nothing (call `.save(path)` later). In a
+            notebook, the returned object as a cell's value shows the GIF.
+        t_span: (start, stop) [s] of the window; None for the whole record.
+        max_frames: most frames.
+        fps: frames per second of the written animation [1/s].
+        dpi: resolution of the frames [dots per inch]; the figure is 6.4 x 5 in.
+        title: figure title.
+        progress: callable `(frame, n_frames)` called while writing `path`.
+
+    Returns:
+        A `GranuleAnimation`.
+
+    Raises:
+        ValueError: an unknown file suffix, or bad `t_span` / `max_frames`.
+    """
+    if path is not None and os.path.splitext(str(path))[1].lower() not in (".gif", ".html"):
+        raise ValueError(f"path must end in .gif or .html, got {str(path)!r}")
+    scene = sol.scene
+    ts = np.asarray(sol.ts)
+    idx = frame_indices(ts.size, ts=ts, t_span=t_span, max_frames=max_frames)
+    mm = 1e3
+    z = mm * np.asarray(sol.z)
+    radii = mm * np.asarray(scene.radii)
+    pos = mm * np.asarray(sol.positions)
+    if scene.ndim == 1:
+        length = mm * float(scene.length)
+        height = 2 * float(radii.max()) if radii.size else 1.0
+        xy = np.stack([pos, np.full_like(pos, height / 2)], axis=-1)
+    else:
+        length, height = (mm * float(s) for s in np.asarray(scene.size))
+        xy = pos
+
+    fig = Figure(figsize=(6.4, 5.0), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, ax_z = fig.subplots(2, 1, height_ratios=(3, 1))
+    zw = z[idx[0] : idx[-1] + 1]
+    pad = 0.05 * max(length, height)
+    ax.set_xlim(zw.min() - pad, zw.max() + length + pad)
+    ax.set_ylim(-pad, height + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm] (lab frame)")
+    ax.set_ylabel("y [mm]")
+    i = idx[0]
+    container = Rectangle((z[i], 0.0), length, height, fill=False, lw=1.5, color="k")
+    ax.add_patch(container)
+    circles = []
+    for g in range(radii.size):
+        c = Circle(tuple(xy[i, g]), radii[g], color=f"C{g % 10}", alpha=0.8)
+        ax.add_patch(c)
+        circles.append(c)
+    label = ax.set_title("t = 0.0000 s", fontsize=9)  # the frame's time
+
+    stride = max(1, (idx[-1] - idx[0] + 1) // 2000)  # trace: at most ~2000 points
+    sl = slice(idx[0], idx[-1] + 1, stride)
+    ax_z.plot(ts[sl], z[sl], lw=0.7, color="0.3")
+    (marker,) = ax_z.plot([ts[i]], [z[i]], "o", color="C3", ms=4)
+    ax_z.set_xlabel("time [s]")
+    ax_z.set_ylabel("z [mm]")
+    if title:
+        fig.suptitle(title)
+
+    def update(k):
+        j = idx[k]
+        container.set_x(z[j])
+        for g, c in enumerate(circles):
+            c.set_center(tuple(xy[j, g]))
+        marker.set_data([ts[j]], [z[j]])
+        label.set_text(f"t = {ts[j]:.4f} s")
+        return [container, *circles, marker, label]
+
+    update(0)
+    fig.canvas.draw()  # lay out once; the layout engine is not re-run per frame
+    fig.set_layout_engine("none")
+    anim = GranuleAnimation(fig, idx, ts[idx], circles, container, update, fps)
+    if path is not None:
+        anim.save(path, progress=progress)
+    return anim
+
+
+def design_history(history, *, path=None, title=None):
+    """The record of `optimize_container`: objective, design and gradient per step.
+
+    Panels: (a) the estimate of the smoothed objective J at each step with
+    +-2 standard errors [unit of the measure]; (b) the design parameters [mm]
+    with the box bounds dashed; (c) the norm of the estimated gradient
+    |dJ/d(log p)| [unit of the measure]. The top axis counts simulations.
+
+    Args:
+        history: a `DesignHistory`.
+        path: file to write (PNG, PDF, ...); None to only return the figure.
+        title: figure title.
+
+    Returns:
+        The matplotlib Figure.
+    """
+    steps = np.arange(len(history.value))
+    fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True, constrained_layout=True)
+    ax = axes[0]
+    v, se = np.asarray(history.value), np.asarray(history.value_se)
+    ax.fill_between(steps, v - 2 * se, v + 2 * se, color="0.85", label="+-2 SE")
+    ax.plot(steps, v, "o-", ms=3, label="J estimate")
+    ax.set_ylabel(f"smoothed {history.objective}")
+    ax.legend(fontsize=8)
+    top = ax.secondary_xaxis(
+        "top",
+        functions=(
+            lambda s: np.interp(s, steps, history.simulations),
+            lambda n: np.interp(n, history.simulations, steps),
+        ),
+    )
+    top.set_xlabel("simulations")
+    ax = axes[1]
+    for k, name in enumerate(history.params):
+        d = 1e3 * np.asarray(history.design)[:, k]
+        (line,) = ax.plot(steps, d, "o-", ms=3, label=name)
+        for b in history.bounds[k]:
+            ax.axhline(1e3 * b, color=line.get_color(), ls="--", lw=0.7)
+    ax.set_yscale("log")
+    ax.set_ylabel("design [mm]")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    ax.semilogy(steps, np.maximum(history.grad_norm, 1e-300), "o-", ms=3)
+    ax.set_ylabel("|dJ/d log p|")
+    ax.set_xlabel("optimizer step")
+    fig.suptitle(title or f"optimize {history.objective} over {', '.join(history.params)}")
+    if path is not None:
+        fig.savefig(path, dpi=110)
     return fig
