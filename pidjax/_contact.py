@@ -96,13 +96,20 @@ def normal_force(
         A `NormalForce` with the force [N], its damping part [N], the elastic
         energy [J] and the dissipated power [W].
     """
-    d32 = _safe_pow(delta, 1.5)
-    gamma = alpha_n * jnp.sqrt(m_eff * A) * _safe_pow(delta, 0.25)
+    # delta^(3/2) and delta^(1/4) by square roots, not `**`: a general power
+    # is an exp and a log per element, and on CPU it was half the cost of the
+    # whole 2D vector field (3 granules: 0.96 vs 1.98 us per evaluation).
+    # The double-where keeps gradients finite at delta = 0 (see `_safe_pow`).
+    pos = delta > 0
+    safe = jnp.where(pos, delta, 1.0)
+    root = jnp.sqrt(safe)
+    d32 = jnp.where(pos, safe * root, 0.0)
+    gamma = alpha_n * jnp.sqrt(m_eff * A) * jnp.where(pos, jnp.sqrt(root), 0.0)
     damping = gamma * delta_dot
     return NormalForce(
         total=A * d32 + damping,
         damping=damping,
-        elastic_energy=0.4 * A * d32 * jnp.where(delta > 0, delta, 0.0),
+        elastic_energy=0.4 * A * d32 * jnp.where(pos, delta, 0.0),
         dissipation=damping * delta_dot,
     )
 
