@@ -32,8 +32,15 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._integrate import _solve
+from ._integrate import (
+    INVALID_INPUT,
+    _check_run_args,
+    _input_flags,
+    _ps_frequency,
+    _solve,
+)
 from ._metrics import METRIC_KEYS, metrics
+from ._scene import Scene1D, Scene2D
 
 LANE_KEYS = METRIC_KEYS + ("result", "max_overlap", "max_impact_speed")
 
@@ -49,6 +56,9 @@ def stack_scenes(scenes):
 
 
 def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope):
+    # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
+    # which would stop the whole batch: the lane is marked INVALID_INPUT.
+    bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin))
     sol = _solve(
         scene,
         F0,
@@ -59,9 +69,10 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
         dtmin,
         solver_name=solver,
         max_steps=max_steps,
+        check_inputs=False,
     )
     out = metrics(sol, envelope=envelope)
-    out["result"] = sol.stats.result._value
+    out["result"] = jnp.where(bad, INVALID_INPUT, sol.stats.result._value)
     out["max_overlap"] = sol.stats.max_overlap
     out["max_impact_speed"] = sol.stats.max_impact_speed
     return {k: jnp.asarray(out[k], dtype=jnp.result_type(float)) for k in LANE_KEYS}
@@ -126,10 +137,38 @@ def run_lanes(
         A dict of numpy arrays of shape (lanes,), keyed by `LANE_KEYS`
         (`metrics` keys plus the diffrax `result` code, `max_overlap` [m],
         `max_impact_speed` [m/s]). A failed lane keeps its result code; it is
-        never dropped and never stops the others.
+        never dropped and never stops the others. A lane whose scene or F0 is
+        invalid (`pidjax._integrate._input_flags`: e.g. a granule inside a
+        wall, a non-finite constant) gets the code `INVALID_INPUT` (100,
+        "invalid_input" for `result_name`) and measures that mean nothing.
+
+    Raises:
+        ValueError: bad arguments, naming argument and value (as `simulate`;
+            F0s must be a 1-D array with one finite positive force per lane).
+        TypeError: `scenes` is not a stacked scene.
     """
     if mode not in ("map", "vmap"):
         raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
+    if not isinstance(scenes, Scene1D | Scene2D):
+        raise TypeError(
+            f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
+        )
+    if jnp.ndim(scenes.ps.m) != 1:
+        raise ValueError(
+            "scenes must be stacked along a leading lane axis (stack_scenes), got "
+            f"PS mass of shape {jnp.shape(scenes.ps.m)}"
+        )
+    n_samples = _check_run_args(
+        F0=F0s, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
+        entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
+        lanes=int(scenes.ps.m.shape[0]), f_ps=_ps_frequency(scenes),
+    )  # fmt: skip
+    for name, value in (("n_devices", n_devices), ("pad_to", pad_to)):
+        if value is not None:
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(
+                    f"{name} must be a positive integer or None, got {value!r}"
+                )
     F0s = np.asarray(F0s, dtype=float)
     n = F0s.shape[0]
     total = max(n, pad_to or 0)
@@ -140,8 +179,6 @@ def run_lanes(
             lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), scenes
         )
         F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
-    n_samples = int(round(t_end * fs)) + 1
-    kind = (type(scenes).__name__, scenes.radii.shape)
     per = F0s.shape[0] // n_dev
     kind = (type(scenes).__name__, scenes.radii.shape[1:])
     run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples))

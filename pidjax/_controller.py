@@ -24,6 +24,12 @@ scales of `Model*.error_scales`: positions against the largest Hertz overlap,
 velocities against the post-shock PS velocity, energies against the input
 energy scale. The controller also counts impacts (accepted contact onsets) and
 records the largest overlap and closing speed, for the Solution's statistics.
+A contact already closed at t = 0 (gap <= 0: a zero-clearance start) counts as
+an impact at t = 0, with its closing speed, if it is closing then (the gap
+shrinking); a resting touch (closing speed 0, e.g. a stack at rest, or a
+granule against a wall of the PS at rest) is not an impact, and neither is
+the later loading of such a touch that never opens (a wall that pushes a
+touching granule), whose largest overlap is still recorded.
 """
 
 from __future__ import annotations
@@ -101,7 +107,14 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         dt0 = jnp.minimum(dt0, jnp.maximum(self.t_pulse - t0, self.dtmin))
         zero = jnp.zeros((), dtype=jnp.result_type(t0))
         kappa = jnp.asarray(self.entry_fraction, zero.dtype)
-        state = (jnp.ones_like(zero), kappa, kappa, jnp.zeros((), dtype=int), zero, zero)
+        # Contacts closed and closing at the start are impacts at t0 (no step
+        # can see them open); their initial overlap counts too.
+        g, r = args.contact_gaps(y0)
+        closing = jnp.where(g <= 0, jnp.maximum(-r, 0.0), 0.0)
+        impacts = jnp.sum(closing > 0).astype(int)
+        max_speed = jnp.max(closing, initial=0.0).astype(zero.dtype)
+        max_overlap = jnp.max(-g, initial=0.0).astype(zero.dtype)
+        state = (jnp.ones_like(zero), kappa, kappa, impacts, max_overlap, max_speed)
         return t0 + dt0, state
 
     def _contact_time(self, speed):

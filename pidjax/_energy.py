@@ -1,7 +1,10 @@
 """The energy ledger of Eq. 3-6 and its balance residual.
 
-`E_in(t) = E_PS + E_PID + W_PS + W_vis + W_f` holds exactly for the model;
-the residual of the computed terms is the simulator's accuracy measure.
+`E_in(t) + E(0) = E_PS + E_PID + W_PS + W_vis + W_f` holds exactly for the
+model, with `E(0) = E_PS(0) + E_PID(0)` the energy at the start (zero for a
+scene at rest without pre-compression, the paper's case; the kinetic energy
+of granules given initial velocities otherwise). The residual of the computed
+terms is the simulator's accuracy measure.
 """
 
 from __future__ import annotations
@@ -32,9 +35,15 @@ class Ledger(eqx.Module):
     W_vis: Float[Array, " times"]
     W_f: Float[Array, " times"]
 
+    @property
+    def E_0(self):
+        """Energy at the start, `E_PS(0) + E_PID(0)` [J] (0 for a scene at rest)."""
+        return self.E_PS[..., 0] + self.E_PID[..., 0]
+
     def residual(self) -> Float[Array, " times"]:
-        """`E_in - (E_PS + E_PID + W_PS + W_vis + W_f)` at every sample [J]."""
-        return self.E_in - (self.E_PS + self.E_PID + self.W_PS + self.W_vis + self.W_f)
+        """`E_in + E(0) - (E_PS + E_PID + W_PS + W_vis + W_f)` at every sample [J]."""
+        stored = self.E_PS + self.E_PID + self.W_PS + self.W_vis + self.W_f
+        return self.E_in + self.E_0[..., None] - stored
 
     @property
     def W_PID(self):
@@ -58,5 +67,13 @@ def ledger_from_states(model, states) -> Ledger:
 
 
 def balance_residual(ledger: Ledger) -> Array:
-    """Max over time of |balance residual| / E_in at the end (Eq. 3-6) [-]."""
-    return jnp.max(jnp.abs(ledger.residual())) / ledger.E_in[-1]
+    """Max over time of |balance residual| over the energy budget (Eq. 3-6) [-].
+
+    `max_t |E_in + E(0) - (E_PS + E_PID + W_PS + W_vis + W_f)| / (E_in(t_end)
+    + E(0))`: relative to all the energy the run had to account for, the
+    input work plus the energy at the start (`Ledger.E_0`); for a scene at
+    rest, `E_in(t_end)` as in the paper. Leading axes (a batch of ledgers)
+    are kept.
+    """
+    budget = ledger.E_in[..., -1] + ledger.E_0
+    return jnp.max(jnp.abs(ledger.residual()), axis=-1) / budget

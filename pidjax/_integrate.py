@@ -8,6 +8,9 @@ baselines.
 
 from __future__ import annotations
 
+import numbers
+import warnings
+
 import diffrax
 import equinox as eqx
 import jax
@@ -18,10 +21,38 @@ from jaxtyping import Array, Float
 from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
 from ._energy import Ledger, balance_residual, ledger_from_states
-from ._scene import Scene1D, Scene2D
+from ._scene import OVERLAP_TOL, Scene1D, Scene2D
 from ._solver import LawsonDopri5
 
 SOLVERS = ("lawson5", "dopri5", "tsit5", "dopri8")
+
+# Result code of a batched lane (`run_lanes`) whose traced inputs are invalid
+# (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6).
+INVALID_INPUT = 100
+
+
+# Fewest samples per PS period for which the measures of `metrics` (computed
+# from the sampled series) stay close to those of a fine grid; see
+# `_check_run_args`.
+SAMPLES_PER_PS_PERIOD = 40
+
+
+class SamplingWarning(UserWarning):
+    """The output grid (fs) is too coarse for the measures; the run is unaffected."""
+
+
+def _ps_frequency(scene):
+    """Largest undamped PS frequency `sqrt(K / m_ps) / (2 pi)` of a scene or of
+    stacked scenes [Hz]; None if traced."""
+    try:
+        K = np.asarray(scene.ps.K, dtype=float)
+        m = np.asarray(scene.ps.m, dtype=float)
+    except (TypeError, jax.errors.TracerArrayConversionError,
+            jax.errors.ConcretizationTypeError):  # fmt: skip
+        return None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.sqrt(K / m) / (2.0 * np.pi)
+    return float(np.max(f)) if f.size and np.all(np.isfinite(f)) else None
 
 
 class SolverStats(eqx.Module):
@@ -79,14 +110,22 @@ class Solution(eqx.Module):
 
     @property
     def energy_residual(self):
-        """Max over time of |E_in - (E_PS + E_PID + W_PS + W_vis + W_f)| / E_in [-]."""
+        """Max over time of |E_in + E(0) - (E_PS + E_PID + W_PS + W_vis + W_f)|
+        / (E_in(t_end) + E(0)) [-] (`balance_residual`; E(0) = 0 from rest)."""
         return balance_residual(self.ledger)
 
 
 def result_name(result) -> str:
-    """The name of a diffrax result code, e.g. "successful", "max_steps_reached"."""
+    """The name of a result code, e.g. "successful", "max_steps_reached".
+
+    `result` is a `diffrax.RESULTS` item (`sol.stats.result`) or an integer
+    code (a lane's `result` from `run_lanes` / `sweep`; `INVALID_INPUT` is
+    "invalid_input").
+    """
     names = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
-    return names.get(int(result._value), f"unknown({int(result._value)})")
+    names[INVALID_INPUT] = "invalid_input"
+    code = int(getattr(result, "_value", result))
+    return names.get(code, f"unknown({code})")
 
 
 def _make_solver(name: str):
@@ -97,10 +136,105 @@ def _make_solver(name: str):
     return classic[name](), full
 
 
+# What `_input_flags` checks, one message per flag (the first flag raised
+# names the error).
+_INPUT_MESSAGES = (
+    "F0 (traced) must be finite and positive",
+    "t0 (traced) must be finite and positive",
+    "tol (traced) must be in (0, 1)",
+    "entry_fraction (traced) must be in (0, 1)",
+    "dtmin (traced) must be finite and positive",
+    "radii and masses (traced) must be finite and positive",
+    "container (traced: d0, dv or the size) must be finite and positive",
+    "M (traced): the PS mass M - sum(masses) must be finite and positive",
+    "K (traced) must be finite and positive",
+    "C (traced) must be finite, non-negative and leave the PS underdamped (C^2 < 4 K m_ps)",
+    "E (traced) must be finite and positive",
+    "nu (traced) must be finite and in (-1, 0.5)",
+    "alpha_n, mu, k_s (traced) must be finite and non-negative",
+    "positions, velocities, spins (traced) must be finite",
+    "positions, d0, dv (traced layout): a granule overlaps a wall or another "
+    "granule at t = 0, or lies outside the container",
+)
+
+
+def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
+    """One boolean per entry of `_INPUT_MESSAGES`: True where that input is invalid.
+
+    The checks `custom_scene` and `simulate` make on concrete values, made
+    again on values that may be traced (inside jit / vmap / grad, e.g. a
+    clearance an optimiser drives negative): finite, positive where
+    physical, nu in (-1, 0.5), an underdamped PS, and the initial layout
+    (every initial overlap, walls and pairs, at most `OVERLAP_TOL` times the
+    largest radius). Written as `~(x > 0)` so that NaN is flagged.
+    """
+
+    def finite(*xs):
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in xs]))
+
+    def positive(*xs):
+        return finite(*xs) & jnp.all(jnp.stack([jnp.all(x > 0) for x in xs]))
+
+    def non_negative(*xs):
+        return finite(*xs) & jnp.all(jnp.stack([jnp.all(x >= 0) for x in xs]))
+
+    def unit(x):
+        return (x > 0) & (x < 1)
+
+    ps, mat = scene.ps, scene.material
+    box = scene.length if isinstance(scene, Scene1D) else scene.size
+    layout = [scene.positions, scene.velocities]
+    if isinstance(scene, Scene2D):
+        layout.append(scene.spins)
+    model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
+    overlap = jnp.max(model.overlaps(model.initial_state()), initial=-jnp.inf)
+    R_max = jnp.max(scene.radii, initial=1.0)
+    ok = [
+        positive(F0),
+        positive(t0),
+        unit(tol),
+        unit(entry_fraction),
+        positive(dtmin),
+        positive(scene.radii, scene.masses),
+        positive(box),
+        positive(ps.m),
+        positive(ps.K),
+        non_negative(ps.C) & (ps.C**2 < 4.0 * ps.K * ps.m),
+        positive(mat.E),
+        finite(mat.nu) & (mat.nu > -1.0) & (mat.nu < 0.5),
+        non_negative(mat.alpha_n, mat.mu, mat.k_s),
+        finite(*layout),
+        ~(overlap > OVERLAP_TOL * R_max),
+    ]
+    return ~jnp.stack([jnp.asarray(x, bool) for x in ok])
+
+
 @eqx.filter_jit
-def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_steps):
+def _solve(
+    scene,
+    F0,
+    t0,
+    ts,
+    tol,
+    entry_fraction,
+    dtmin,
+    *,
+    solver_name,
+    max_steps,
+    check_inputs=True,
+):
+    """The compiled solve behind `simulate` and `run_lanes`.
+
+    With `check_inputs=True` (default) invalid inputs (`_input_flags`), which
+    may be traced, raise at run time through `eqx.branched_error_if`, naming
+    the first bad input; `run_lanes` passes False and marks such a lane
+    failed with `INVALID_INPUT` instead.
+    """
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
     flat, y0 = FlatModel.build(model)
+    if check_inputs:
+        flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
+        y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver, term = _make_solver(solver_name)
     m_eff, R_eff, E_eff = model.contact_constants()
     controller = ContactAwareController(
@@ -153,13 +287,133 @@ def _solve(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver_name, max_st
     )
 
 
-def _require_finite_positive(name, value):
+def _scalar(name, value):
+    """`float(value)`, or None if it is traced; ValueError if it is not a scalar."""
     try:
-        v = float(value)
+        ndim = jnp.ndim(value)
+    except TypeError as exc:
+        raise ValueError(f"{name} must be a number, got {value!r}") from exc
+    if ndim != 0:
+        raise ValueError(
+            f"{name} must be a scalar, got shape {jnp.shape(value)}: {value!r}"
+        )
+    try:
+        return float(value)
     except (TypeError, jax.errors.ConcretizationTypeError):
-        return  # traced: checked by the caller's own transforms
-    if not np.isfinite(v) or v <= 0:
+        return None  # traced: checked at run time (`_input_flags`)
+
+
+def _require_finite_positive(name, value):
+    """ValueError unless `value` is a finite positive scalar (traced: not checked)."""
+    v = _scalar(name, value)
+    if v is not None and not (np.isfinite(v) and v > 0):
         raise ValueError(f"{name} must be finite and positive, got {value!r}")
+    return v
+
+
+def _require_fraction(name, value):
+    """ValueError unless `value` is a scalar in (0, 1) (traced: not checked)."""
+    v = _require_finite_positive(name, value)
+    if v is not None and v >= 1:
+        raise ValueError(f"{name} must be below 1 (a fraction), got {value!r}")
+    return v
+
+
+def _require_count(name, value, minimum=1):
+    """ValueError unless `value` is an integer >= minimum (bool is refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be a positive integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_run_args(
+    *,
+    F0,
+    t_end,
+    t0,
+    fs,
+    tol,
+    solver,
+    entry_fraction,
+    dtmin,
+    max_steps,
+    lanes=None,
+    f_ps=None,
+) -> int:
+    """The argument checks shared by `simulate`, `run_lanes` and `sweep`.
+
+    Each bad value is a ValueError naming the argument and the value: F0 a
+    finite positive scalar [N] (with `lanes`: `F0s`, a 1-D array of that
+    many; `F0=None` skips it), t0 > 0 [s], t_end > t0 [s], fs > 0 [Hz] with
+    at least 2 samples, tol and entry_fraction in (0, 1), dtmin > 0 [s],
+    max_steps an integer > 0, solver one of `SOLVERS`. Values that are traced
+    (JAX tracers) are left to the run-time checks of `_solve`, except t_end and
+    fs, which set the sample grid and must be concrete.
+
+    Sampling (`f_ps`: the PS frequency `sqrt(K / m_ps) / 2 pi` [Hz], 10.4 Hz
+    for the paper's scenes). fs sets only the output grid. The solver chooses
+    its own steps (dense output) and lands on the end of the pulse and on
+    every contact onset, so the integration, the ledger at each sample and
+    the statistics do not depend on fs, and fs need not resolve the Hertz
+    contact time (~0.1 ms, which the default 2 kHz never does) nor the pulse
+    (with `fs t0 < 1` the series take no sample inside it, but E_in after it
+    is exact). What fs does limit is the measures of `metrics`, which are
+    computed from the sampled series. Measured at 5 kN over 10 s against an
+    8 kHz (4 kHz for 1 granule) grid: bandwidths and decay times move by at
+    most 5.3e-4 (1 granule) and 2.8e-3 (3-granule stack, decay times) with
+    >= 38 samples per PS period (400-500 Hz), about the chaos spread of the
+    measures (~2e-3); below, the decay times drift roughly as 1/fs: 1.1e-2 at
+    200 Hz, 2.3e-2 at 100 Hz (3 granules), 2.7e-2 at 50 Hz (1 granule); the
+    default 2 kHz: <= 6.6e-4. So fewer than `SAMPLES_PER_PS_PERIOD` (40)
+    samples per PS period (fs < 415 Hz for the paper's PS) give a
+    `SamplingWarning`, not an error: the run itself is right, and a coarse
+    grid is legitimate when only the ledger or the statistics are wanted.
+
+    Returns:
+        The number of samples, `round(t_end fs) + 1`.
+    """
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if F0 is not None and lanes is None:
+        _require_finite_positive("F0", F0)
+    elif F0 is not None:
+        try:
+            f = np.asarray(F0, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"F0s must be an array of forces [N], got {F0!r}") from exc
+        if f.shape != (lanes,) or not np.all(np.isfinite(f)) or np.any(f <= 0):
+            raise ValueError(
+                f"F0s must be a 1-D array of {lanes} finite positive forces [N] "
+                f"(one per lane), got shape {f.shape}: {F0!r}"
+            )
+    t0_c = _require_finite_positive("t0", t0)
+    t_end_c = _require_finite_positive("t_end", t_end)
+    fs_c = _require_finite_positive("fs", fs)
+    for name, value in (("t_end", t_end_c), ("fs", fs_c)):
+        if value is None:
+            raise ValueError(f"{name} must be a concrete number (it sets the sample grid)")
+    _require_fraction("tol", tol)
+    _require_fraction("entry_fraction", entry_fraction)
+    _require_finite_positive("dtmin", dtmin)
+    _require_count("max_steps", max_steps)
+    if t0_c is not None and t_end_c <= t0_c:
+        raise ValueError(f"t_end = {t_end} s must exceed the shock duration t0 = {t0} s")
+    n = int(round(t_end_c * fs_c)) + 1
+    if n < 2:
+        raise ValueError(f"fs = {fs} Hz gives fewer than 2 samples over t_end = {t_end} s")
+    if f_ps is not None and fs_c < SAMPLES_PER_PS_PERIOD * f_ps:
+        warnings.warn(
+            f"fs = {fs} Hz gives {fs_c / f_ps:.3g} samples per period of the PS "
+            f"({f_ps:.4g} Hz), fewer than {SAMPLES_PER_PS_PERIOD}: the measures of "
+            "pidjax.metrics, computed from the sampled series, lose accuracy "
+            f"(use fs >= {SAMPLES_PER_PS_PERIOD * f_ps:.4g} Hz). The integration, the "
+            "ledger and the statistics are unaffected (the solver steps on its own).",
+            SamplingWarning,
+            stacklevel=3,
+        )
+    return n
 
 
 def simulate(
@@ -181,10 +435,18 @@ def simulate(
 
     Args:
         scene: from `paper_scene` or `custom_scene`.
-        F0: shock amplitude [N] (may be a JAX scalar: vmap and grad over it).
+        F0: shock amplitude [N], a scalar (may be a JAX scalar: vmap and grad
+            over it).
         t_end: horizon [s].
-        t0: shock duration [s].
+        t0: shock duration [s], a scalar.
         fs: sampling rate of the returned series [Hz]; samples at 0, 1/fs, ...
+            It sets only the output grid: the solver takes its own steps
+            (landing on the pulse end and on every contact onset), so the
+            final ledger and the statistics do not depend on it, and it need
+            not resolve the Hertz contact time nor the pulse. The measures of
+            `metrics` are computed from the series: fewer than 40 samples per
+            PS period (fs < 415 Hz for the paper's PS) give a
+            `SamplingWarning` (see `_check_run_args` for the measurements).
         tol: tolerance on the nondimensional local error (positions against the
             largest Hertz overlap, velocities against the post-shock PS
             velocity, energies against the input energy scale) [-].
@@ -204,10 +466,23 @@ def simulate(
         A `Solution` sampled at `fs` on [0, t_end].
 
     Raises:
-        ValueError: bad arguments (non-finite or non-positive F0, t0, t_end,
-            fs, tol; t_end <= t0; unknown solver; float32 without
-            allow_float32; fewer than 2 samples).
+        ValueError: bad arguments, naming argument and value (non-scalar,
+            non-finite or non-positive F0, t0, t_end, fs, dtmin; tol or
+            entry_fraction outside (0, 1); max_steps not a positive integer;
+            t_end <= t0; unknown solver; float32 without allow_float32; fewer
+            than 2 samples).
+        TypeError: `scene` is not a scene.
         RuntimeError: the solve failed and `throw=True`.
+        equinox's runtime error (raised when the compiled run starts, also
+            inside jit / vmap / grad): traced values that validation could not
+            see are invalid (non-finite or non-positive F0, t0 or scene
+            constants, nu outside (-1, 0.5), an overdamped PS, a granule
+            overlapping a wall or another at t = 0, e.g. a clearance driven
+            negative); the message names the first bad input.
+
+    Warns:
+        SamplingWarning: fs below 40 samples per PS period: the series are too
+            coarse for the measures (the run itself is unaffected).
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -222,22 +497,14 @@ def simulate(
             "centimetres): call jax.config.update('jax_enable_x64', True) before "
             "creating arrays, or pass allow_float32=True to accept the error"
         )
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    for name, val in (("F0", F0), ("t0", t0), ("t_end", t_end), ("fs", fs), ("tol", tol)):
-        _require_finite_positive(name, val)
-    _require_finite_positive("entry_fraction", entry_fraction)
-    _require_finite_positive("dtmin", dtmin)
-    try:
-        t0_c = float(t0)
-    except (TypeError, jax.errors.ConcretizationTypeError):
-        t0_c = None
-    if t0_c is not None and t_end <= t0_c:
-        raise ValueError(f"t_end = {t_end} s must exceed the shock duration t0 = {t0} s")
-    n = int(round(t_end * fs)) + 1
-    if n < 2:
-        raise ValueError(f"fs = {fs} Hz gives fewer than 2 samples over t_end = {t_end} s")
-    ts = jnp.linspace(0.0, t_end, n)
+    if not isinstance(scene, Scene1D | Scene2D):
+        raise TypeError(f"scene must be a Scene1D or Scene2D, got {type(scene).__name__}")
+    n = _check_run_args(
+        F0=F0, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
+        entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
+        f_ps=_ps_frequency(scene),
+    )  # fmt: skip
+    ts = jnp.linspace(0.0, float(t_end), n)
     dtype = jnp.result_type(float)
     sol = _solve(
         scene,

@@ -158,6 +158,14 @@ def _check_finite_positive(name: str, value, *, allow_zero: bool = False) -> Non
         raise ValueError(f"{name} must be {kind}, got {value!r}")
 
 
+def _check_scalar(name: str, value) -> None:
+    """ValueError unless `value` is a scalar (a Python number or a 0-d array)."""
+    if jnp.ndim(value) != 0:
+        raise ValueError(
+            f"{name} must be a scalar, got shape {jnp.shape(value)}: {value!r}"
+        )
+
+
 def _check_finite(name: str, value) -> None:
     v = _concrete(value)
     if v is not None and not np.all(np.isfinite(v)):
@@ -248,7 +256,13 @@ def custom_scene(
         >>> s.n_granules, s.ndim
         (1, 1)
     """
-    positions = _as_f(positions)
+    try:
+        positions = _as_f(positions)
+    except (TypeError, ValueError) as exc:  # ragged lists, non-numbers
+        raise ValueError(
+            f"positions must be an array of shape (N,) or (N, 2) [m], got {positions!r} "
+            f"({exc})"
+        ) from exc
     if positions.ndim == 1:
         ndim = 1
     elif positions.ndim == 2 and positions.shape[1] == 2:
@@ -297,6 +311,10 @@ def custom_scene(
 
     for name, val in (("radii", radii), ("masses", masses), ("container", container)):
         _check_finite_positive(name, val)
+    for name, val in (("M", M), ("K", K), ("C", C), ("E", E), ("nu", nu)):
+        _check_scalar(name, val)
+    for name, val in (("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
+        _check_scalar(name, val)
     for name, val in (("M", M), ("K", K), ("E", E)):
         _check_finite_positive(name, val)
     for name, val in (("C", C), ("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
@@ -436,6 +454,7 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             raise ValueError(f"dv: the {n_granules}-granule PID is 1D and has no ceiling")
         m, R, d0_default = _TABLE3[n_granules]
         d0 = d0_default if d0 is None else d0
+        _check_scalar("d0", d0)
         _check_finite_positive("d0", d0)
         d0 = _as_f(d0)
         gaps_table = ONE_GRANULE_GAPS if n_granules == 1 else TWO_GRANULE_GAPS
@@ -462,8 +481,9 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
         m, R, d0_default, dv_default, rows = _TABLE4[n_granules]
         d0 = d0_default if d0 is None else d0
         dv = dv_default if dv is None else dv
-        _check_finite_positive("d0", d0)
-        _check_finite_positive("dv", dv)
+        for name, value in (("d0", d0), ("dv", dv)):
+            _check_scalar(name, value)
+            _check_finite_positive(name, value)
         positions, size = _stack_layout(R, _as_f(d0), _as_f(dv), rows)
         return custom_scene(positions, R, m, size, **kwargs)
     raise ValueError(f"n_granules must be one of 0, 1, 2, 3, 5, 8; got {n_granules!r}")

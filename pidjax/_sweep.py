@@ -30,7 +30,14 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._batch import LANE_KEYS, ensemble_F0, run_lanes, stack_scenes
+from ._integrate import SamplingWarning, _check_run_args, _ps_frequency, _require_count
 from ._metrics import METRIC_KEYS
+from ._scene import Scene1D, Scene2D
+
+# run_lanes' defaults of the run arguments that sweep checks on entry.
+_RUN_DEFAULTS = dict(
+    t0=1e-3, solver="lawson5", entry_fraction=0.05, dtmin=1e-14, max_steps=4_000_000
+)
 
 
 def _scene_fingerprint(scene) -> list:
@@ -114,6 +121,14 @@ def sweep(
         t_end: horizon [s]; fs: sampling rate [Hz]; tol: solver tolerance.
         **run_kw: passed to `run_lanes` (`t0`, `solver`, `mode`, `n_devices`...).
 
+    Raises:
+        ValueError: bad arguments, naming argument and value, before anything
+            runs or is written: F0, ensemble (an integer >= 1), scale (finite,
+            >= 0), chunk_size (an integer >= 1), the run arguments (as
+            `simulate`), scenes of more than one kind, a different study in
+            `out`.
+        TypeError: `scenes` holds something that is not a scene.
+
     Returns:
         The `xarray.Dataset` described in this module's docstring. In a
         multi-process run (after `jax.distributed.initialize`) every process
@@ -134,14 +149,47 @@ def sweep(
 
     if not isinstance(scenes, list | tuple):
         scenes = [scenes]
+    if len(scenes) == 0:
+        raise ValueError("scenes must hold at least one scene, got an empty list")
     entries = [s if isinstance(s, tuple) else ({}, s) for s in scenes]
+    for i, entry in enumerate(entries):
+        if (
+            len(entry) != 2
+            or not isinstance(entry[0], dict)
+            or not isinstance(entry[1], Scene1D | Scene2D)
+        ):
+            raise TypeError(
+                f"scenes[{i}] must be a Scene1D / Scene2D or a (coords dict, scene) "
+                f"pair, got {entry!r:.200}"
+            )
     for i, (coords, _) in enumerate(entries):
         coords.setdefault("label", f"scene {i}")
-    F0 = np.atleast_1d(np.asarray(F0, dtype=float))
+    try:
+        F0 = np.atleast_1d(np.asarray(F0, dtype=float))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"F0 must be a non-empty list of forces [N], got {F0!r}") from exc
     if F0.ndim != 1 or F0.size == 0 or not np.all(np.isfinite(F0)) or np.any(F0 <= 0):
         raise ValueError(f"F0 must be a non-empty list of finite positive forces, got {F0}")
+    if isinstance(ensemble, bool) or not isinstance(ensemble, int | np.integer):
+        raise ValueError(f"ensemble must be an integer >= 1, got {ensemble!r}")
     if ensemble < 1:
         raise ValueError(f"ensemble must be >= 1, got {ensemble}")
+    try:
+        scale_c = float(scale)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"scale must be a finite number >= 0, got {scale!r}") from exc
+    if not np.isfinite(scale_c) or scale_c < 0:
+        raise ValueError(f"scale must be finite and >= 0, got {scale!r}")
+    if chunk_size is not None:
+        _require_count("chunk_size", chunk_size)
+    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {"mode", "n_devices", "envelope"}
+    if unknown:
+        raise TypeError(f"sweep got unexpected keyword arguments {sorted(unknown)}")
+    checked = {**_RUN_DEFAULTS, **{k: v for k, v in run_kw.items() if k in _RUN_DEFAULTS}}
+    _check_run_args(
+        F0=None, t_end=t_end, fs=fs, tol=tol, **checked,
+        f_ps=max(_ps_frequency(s) or 0.0 for _, s in entries) or None,
+    )  # fmt: skip
     stacked_all = stack_scenes([s for _, s in entries])  # validates one kind
     n_s, n_f, n_m = len(entries), F0.size, ensemble
     n_lanes = n_s * n_f * n_m
@@ -193,7 +241,9 @@ def sweep(
                 continue  # another process's chunk
         if ds_c is None:
             sub = jtu.tree_map(lambda x, idx=i_s[lanes]: x[idx], stacked_all)
-            res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
+            with warnings.catch_warnings():  # said once, on entry
+                warnings.simplefilter("ignore", SamplingWarning)
+                res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
             ds_c = xr.Dataset(
                 {k: ("lane", v) for k, v in res.items()}, coords={"lane": lanes}
             )

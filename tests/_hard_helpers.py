@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -31,6 +32,7 @@ from _helpers import (
     fs_for,
     half_sine_response,
     input_energy,
+    restitution,
 )
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
@@ -45,6 +47,7 @@ __all__ = [
     "fs_for",
     "half_sine_response",
     "input_energy",
+    "restitution",
 ]
 
 E_STEEL, NU_STEEL = 200e9, 0.3
@@ -177,8 +180,8 @@ def overlap_bound(scene, F0, v, t0=T0, *, chain=False):
 def initial_closing_speed(scene) -> float:
     """Largest approach speed of the contacts closed at t = 0 [m/s] (PS at rest).
 
-    Such contacts never *open*, so the run's `max_impact_speed` (speeds at
-    contact onsets) does not see them.
+    From the layout alone (numpy): the controller counts such contacts as
+    impacts at t = 0 with this speed, which `assert_hard` checks against it.
     """
     p, v = np.asarray(scene.positions), np.asarray(scene.velocities)
     R = np.asarray(scene.radii)
@@ -309,6 +312,10 @@ def assert_hard(
     scene = sol.scene
     closed_at_start = pulse_drives_contact(scene, F0, t0) and left_wall_gap(scene) <= 0
     closed_at_start |= initial_closing_speed(scene) > 0
+    v0 = initial_closing_speed(scene)
+    assert float(sol.stats.max_impact_speed) >= v0 * (1 - 1e-12), (
+        "a contact closing at t = 0 is missing from max_impact_speed"
+    )
     if m.impacts > 0:
         assert m.max_overlap > 0, "impacts counted but no overlap recorded"
     if m.max_overlap > 0:
@@ -319,7 +326,7 @@ def assert_hard(
         )
         R = float(np.min(scene.radii))
         E, nu = float(scene.material.E), float(scene.material.nu)
-        energy = float(sol.ledger.E_in[-1]) + float(sol.ledger.E_PID[0])  # + initial motion
+        energy = corrected_budget(sol)  # E_in + initial motion
         e_bound = energy_overlap_bound(energy, R / 2, E, nu)
         assert m.max_overlap <= e_bound, (m.max_overlap, e_bound)
         if lower is not None:
@@ -369,33 +376,6 @@ def graze_impulse(eps, z_peak, m_ps=M_PS, R=33.2e-3, E=E_STEEL, nu=NU_STEEL):
 
 # --------------------------------------------------------------------------
 # Restitution of the damped law (dimensionless, scipy)
-
-
-@functools.cache
-def restitution(alpha: float) -> float:
-    """e of `x'' = -x^(3/2) - alpha x^(1/4) x'`, x(0) = 0, x'(0) = 1 (DOP853, rtol 1e-12).
-
-    Scaling the overlap by `(m_eff v^2 / A)^(2/5)` and time by that length over
-    v turns Eq. 2 into this law, so e depends on alpha alone. For alpha above
-    about 2.1 the contact never ends (x decays without returning to zero).
-    """
-
-    def rhs(_, y):
-        x = max(y[0], 0.0)
-        return [y[1], -(x**1.5) - alpha * x**0.25 * y[1]]
-
-    def release(_, y):
-        return y[0]
-
-    release.terminal = True
-    release.direction = -1
-    sol = solve_ivp(
-        rhs, (0.0, 100.0), [0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-14,
-        events=release,
-    )  # fmt: skip
-    if sol.status != 1:
-        return 0.0
-    return float(-sol.y_events[0][0][1])
 
 
 @functools.cache
@@ -504,6 +484,12 @@ def momentum_error(sol, *, F0, t0=T0) -> float:
     return float(np.max(np.abs(p - p[0] - rhs)) / (2 * F0 * t0 / np.pi))
 
 
+def corrected_budget(sol) -> float:
+    """`E_in(t_end) + E(0)`, `E(0) = E_PS(0) + E_PID(0)`: all the energy a run has [J]."""
+    led = sol.ledger
+    return float(led.E_in[-1]) + float(led.E_PS[0]) + float(led.E_PID[0])
+
+
 def corrected_residual(sol) -> float:
     """Energy residual counting the initial energy of moving granules [-].
 
@@ -571,10 +557,21 @@ def wall_impact(v, *, alpha_n, R=33.2e-3, m=1.2, tol=1e-9):
 
 
 def run(scene, *, F0, t_end, throw=True, **kw):
-    """`pidjax.simulate` with N_SAMPLES + 1 samples; returns (sol, wall time [s])."""
+    """`pidjax.simulate` with N_SAMPLES + 1 samples; returns (sol, wall time [s]).
+
+    Beyond t_end = 4 s that grid takes no sample inside the 1 ms pulse, which
+    `simulate` warns about (`SamplingWarning`); the hard cases check the
+    ledger and the statistics, which do not depend on fs
+    (`test_sampling_rate_does_not_change_the_integration`), so the warning is
+    silenced here, for the default grid only.
+    """
+    coarse_ok = "fs" not in kw
     kw.setdefault("fs", fs_for(t_end))
     t = time.perf_counter()
-    sol = pidjax.simulate(scene, F0=F0, t_end=t_end, throw=throw, **kw)
+    with warnings.catch_warnings():
+        if coarse_ok:
+            warnings.simplefilter("ignore", pidjax._integrate.SamplingWarning)
+        sol = pidjax.simulate(scene, F0=F0, t_end=t_end, throw=throw, **kw)
     jax.block_until_ready(sol.z)
     return sol, time.perf_counter() - t
 
@@ -719,9 +716,6 @@ def write_table(path=None):
         run(scene, throw=False, **{**kw, "F0": kw["F0"] * (1 + 1e-9)})  # compile
         sol, wall = run(scene, throw=False, **kw)
         m = measure(name, sol, F0=kw["F0"], wall=wall, note=note, chain="chain" in note)
-        if np.any(np.asarray(scene.velocities) != 0):
-            m.residual = corrected_residual(sol)
-            m.note += "; residual with E(0)"
         if not m.ok:
             m.note = (m.note + "; " if m.note else "") + pidjax._integrate.result_name(
                 sol.stats.result

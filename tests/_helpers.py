@@ -95,11 +95,14 @@ def contact_window(t, delta):
 
 @functools.cache
 def restitution(alpha: float) -> float:
-    """e of `x'' = -x^(3/2) - alpha x^(1/4) x'`, x(0) = 0, x'(0) = 1 (scipy, rtol 1e-12).
+    """e of `x'' = -x^(3/2) - alpha x^(1/4) x'`, x(0) = 0, x'(0) = 1 (DOP853, rtol 1e-12).
 
     Scaling d = (m_eff v^2/A)^(2/5) x and t by (m_eff v^2/A)^(2/5) / v turns
     Eq. 2 into this equation, so e = -x'(t) at the return to x = 0 depends on
     alpha alone (the law is not clipped: contact ends when x returns to 0).
+    For alpha above about 2.1 the contact never ends (x decays without
+    returning to zero): e = 0. The one integrator of this law for the tests
+    (`tests/_hard_helpers` uses it too).
     """
 
     def rhs(_, y):
@@ -112,10 +115,12 @@ def restitution(alpha: float) -> float:
     release.terminal = True
     release.direction = -1
     sol = solve_ivp(
-        rhs, (0.0, 10.0), [0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-14,
+        rhs, (0.0, 100.0), [0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-14,
         events=release,
     )  # fmt: skip
-    assert sol.status == 1, "the dimensionless contact did not end"
+    assert sol.status in (0, 1), sol.message
+    if sol.status != 1:
+        return 0.0
     return float(-sol.y_events[0][0][1])
 
 

@@ -325,8 +325,13 @@ def test_touching_pair_approaching_at_start():
     R, m, v = 26.3e-3, 0.6, 1.0
     scene = pidjax.custom_scene([0.3, 0.3 + 2 * R], R, m, 1.0, velocities=[v / 2, -v / 2])
     sol, _ = run(scene, F0=10.0, t_end=2e-3)
-    mm = assert_hard(sol, F0=10.0, res_bound=np.inf)  # starts moving: see below
-    assert corrected_residual(sol) < 1e-8
+    mm = assert_hard(sol, F0=10.0, res_bound=1e-8)  # the budget counts E(0)
+    # Closed at t = 0 and closing: one impact at t = 0, at the approach speed
+    # (before: impacts = 0 and max_impact_speed = 0, the contact never opened
+    # before it closed).
+    assert mm.impacts == 1
+    assert float(sol.stats.max_impact_speed) == pytest.approx(v, rel=1e-12)
+    assert float(sol.energy_residual) == pytest.approx(corrected_residual(sol), rel=1e-6)
     assert mm.max_overlap == pytest.approx(hertz_overlap(m / 2, R / 2, v), rel=0.01)
     e = float(sol.velocities[-1, 1] - sol.velocities[-1, 0]) / v
     assert e == pytest.approx(restitution(6.313e-3), rel=1e-6)
@@ -403,8 +408,8 @@ def _oblique(vy, mu, k_s):
     law (alpha_n = 0), so the normal force never changes sign."""
     scene = _oblique_scene(vy, mu, k_s)
     sol, _ = run(scene, F0=2e3, t_end=0.03)
-    m = assert_hard(sol, F0=2e3, res_bound=np.inf, lower=0.9)
-    assert corrected_residual(sol) < 1e-8
+    m = assert_hard(sol, F0=2e3, res_bound=1e-8, lower=0.9)  # the budget counts E(0)
+    assert float(sol.energy_residual) == pytest.approx(corrected_residual(sol), rel=1e-6)
     assert m.impacts == 1
     v0, v1 = np.asarray(sol.velocities[0, 0]), np.asarray(sol.velocities[-1, 0])
     return v1 - v0, float(sol.spins[-1, 0]), v1
@@ -484,7 +489,10 @@ def test_strongly_dissipative_restitution(e):
         _, e_pair, sol = pair_impact(v, alpha_n=alpha)
         assert e_pair == pytest.approx(e, rel=1e-6)
         assert float(sol.ledger.W_vis[-1]) > 0
-        assert corrected_residual(sol) < 1e-8
+        assert float(sol.energy_residual) < 1e-8
+        assert float(sol.energy_residual) == pytest.approx(
+            corrected_residual(sol), rel=1e-6
+        )
     # A heavy wall sees alpha / sqrt(2) (m_eff = m/2 in the damping only).
     e_wall, sol = wall_impact(0.1, alpha_n=alpha)
     assert e_wall == pytest.approx(restitution(alpha / np.sqrt(2)), rel=1e-6)

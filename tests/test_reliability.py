@@ -12,7 +12,8 @@ results, and random valid layouts run within the energy bound.
 - The energy ledger of a scene that does not start at rest.
 - Property tests (hypothesis) over random valid 1D and 2D layouts.
 
-Gaps found here are `xfail(strict=True)`; the reasons name the fix.
+The gaps found here were strict xfails naming the fix; all are fixed, and
+each test's comment says what happened before.
 """
 
 from __future__ import annotations
@@ -39,10 +40,6 @@ import pidjax
 slow = pytest.mark.slow
 NAN, INF = float("nan"), float("inf")
 R1, M1, D01 = 33.2e-3, 1.2, 0.4e-3
-
-
-def xfail(reason, **kw):
-    return pytest.mark.xfail(strict=True, reason=reason, **kw)
 
 
 # The printed form of each bad value, as `repr` of a Python float or of a
@@ -173,15 +170,6 @@ def test_custom_scene_touching_within_round_off_is_accepted():
     _scene2d(positions=[[0.02, 0.02], [0.06 - 1e-12, 0.02], [0.05, 0.09]])
 
 
-_RAGGED = (
-    "custom_scene converts positions with jnp.asarray first: a ragged list raises "
-    "numpy's 'inhomogeneous shape' error, which does not name the argument; wrap "
-    "the conversion: try: positions = _as_f(positions) except (TypeError, "
-    "ValueError) as e: raise ValueError(f'positions: {e}') from e"
-)
-
-
-@xfail(_RAGGED)
 def test_custom_scene_ragged_positions_named():
     with pytest.raises(ValueError, match="positions"):
         _scene2d(positions=[[0.03, 0.03], [0.08], [0.05, 0.09]])
@@ -226,12 +214,21 @@ def test_paper_scene_refuses_unknown_configs(n, config):
             pidjax.paper_scene(n, config)
 
 
-@xfail("paper_scene accepts a non-scalar d0: d0 of shape (2,) turns the "
-       "1-granule scene into a Scene2D; check jnp.ndim(d0) == 0 (and dv) "
-       "next to _check_finite_positive('d0', d0)")  # fmt: skip
-def test_paper_scene_refuses_array_clearance():
-    with pytest.raises(ValueError, match="d0"):
-        pidjax.paper_scene(1, 1, d0=np.array([1e-3, 2e-3]))
+@pytest.mark.parametrize(
+    "args, kw, name",
+    [
+        ((1, 1), dict(d0=np.array([1e-3, 2e-3])), "d0"),
+        ((2, 3), dict(d0=[1e-3]), "d0"),
+        ((3, 1), dict(d0=np.full((1, 1), 7e-3)), "d0"),
+        ((5, 1), dict(dv=np.array([0.03, 0.03])), "dv"),
+        ((1, 1), dict(E=np.array([2e11, 2e11])), "E"),
+        ((3, 1), dict(mu=[0.1, 0.2]), "mu"),
+    ],
+)
+def test_paper_scene_refuses_array_arguments(args, kw, name):
+    # (d0 of shape (2,) used to turn the 1-granule scene into a Scene2D.)
+    with pytest.raises(ValueError, match=rf"{name} must be a scalar, got shape"):
+        pidjax.paper_scene(*args, **kw)
 
 
 # --------------------------------------------------------------------------
@@ -282,24 +279,26 @@ def test_simulate_refuses_non_scene():
         pidjax.simulate("scene", F0=100.0, t_end=0.05, fs=fs_for(0.05))
 
 
-@xfail("F0 (and t0) of shape (2,) pass _require_finite_positive (float() of an "
-       "array raises TypeError, read as 'traced') and fail later in a "
-       "broadcasting error that names neither; check jnp.ndim(F0) == 0")  # fmt: skip
-@pytest.mark.parametrize("name", ["F0", "t0"])
+@pytest.mark.parametrize("name", ["F0", "t0", "t_end", "fs", "tol", "dtmin"])
 def test_simulate_refuses_array_arguments(name):
+    # (An F0 or t0 of shape (2,) used to fail later in a broadcasting error
+    # that named neither.)
     kw = dict(F0=100.0, t_end=0.05, fs=fs_for(0.05))
-    kw[name] = np.array([1e-3, 1e-3]) if name == "t0" else np.array([1e2, 2e2])
-    with pytest.raises(ValueError, match=name):
+    kw[name] = np.array([1.0, 2.0]) * (kw.get(name) or 1e-3)
+    with pytest.raises(ValueError, match=rf"{name} must be a scalar, got shape \(2,\)"):
         pidjax.simulate(_scene1(), **kw)
 
 
-@slow
-@xfail("max_steps is not validated: 0 fails in diffrax ('Must have at least one "
-       "checkpoint'), -1 with 'math domain error', 2.5 with a diffrax message, "
-       "each after compiling; check isinstance(max_steps, int) and max_steps > 0 "
-       "first")  # fmt: skip
-@pytest.mark.parametrize("bad", [0, -1, 2.5])
+@pytest.mark.parametrize("name, bad", [("tol", 1.0), ("tol", 5.0), ("entry_fraction", 1.5)])
+def test_simulate_refuses_fractions_above_one(name, bad):
+    kw = dict(F0=100.0, t_end=0.05, fs=fs_for(0.05), **{name: bad})
+    with pytest.raises(ValueError, match=rf"{name} must be below 1 .*got {bad}"):
+        pidjax.simulate(_scene1(), **kw)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True, None, "10"])
 def test_simulate_refuses_bad_max_steps(bad):
+    # (0, -1, 2.5 used to fail inside diffrax, after compiling.)
     with pytest.raises(ValueError, match=r"max_steps must be a positive integer"):
         pidjax.simulate(_scene1(), F0=100.0, t_end=0.05, fs=fs_for(0.05), max_steps=bad)
 
@@ -323,8 +322,9 @@ def test_sampling_rate_does_not_change_the_integration():
 
 def test_sampling_below_the_pulse_still_integrates_it():
     # fs = 500 Hz < 1/t0: no sample falls inside the 1 ms pulse, yet E_in is
-    # its closed form (the pulse is a step boundary of the controller): what
-    # pidjax does today is to accept it silently.
+    # its closed form (the pulse is a step boundary of the controller). No
+    # warning (warnings are errors here): the measures do not need the pulse
+    # sampled (next test).
     sol, _ = run(_scene1(), F0=100.0, t_end=8.0, fs=500.0)
     ts = np.asarray(sol.ts)
     assert not np.any((ts > 0) & (ts < 1e-3))
@@ -333,15 +333,39 @@ def test_sampling_below_the_pulse_still_integrates_it():
     )
 
 
-@xfail("simulate's docstring promises a ValueError for 'a sampling rate too low "
-       "to see the shock', but only fewer than 2 samples are refused: fs = "
-       "500 Hz < 1/t0 is accepted silently. Proposed: if fs * t0 < 1 (no sample "
-       "inside the pulse): warnings.warn(f'fs = {fs} Hz takes no sample inside "
-       "the t0 = {t0} s pulse; ...') or raise ValueError")  # fmt: skip
-def test_sampling_rate_below_the_pulse_is_flagged():
-    # Either refusal or a warning (turned into an error by the test config).
-    with pytest.raises((ValueError, UserWarning), match="fs"):
-        pidjax.simulate(_scene1(), F0=100.0, t_end=8.0, fs=500.0)
+@pytest.mark.parametrize(
+    "kw, warns",
+    [
+        (dict(t_end=8.0, fs=500.0), False),  # 48.2 samples per PS period; fs t0 = 0.5
+        (dict(t_end=0.05, fs=fs_for(0.05), t0=1e-5), False),  # fs t0 = 0.8
+        (dict(t_end=10.0, fs=400.0), True),  # 38.6 per period
+        (dict(t_end=40.0, fs=100.0), True),  # 9.6 per period
+    ],
+)
+def test_sampling_rate_too_low_for_the_measures_is_flagged(kw, warns):
+    # fs only sets the output grid (above), so a warning, not an error; its
+    # rule is what the measures of `metrics` need: 40 samples per period of
+    # the PS (10.37 Hz here: 415 Hz; measurements in `_check_run_args`). A
+    # pulse with no sample inside (fs t0 < 1) is no reason to warn: E_in is
+    # exact and no measure needs the pulse sampled. (The earlier expectation,
+    # that fs = 500 Hz be flagged for taking no sample inside the 1 ms pulse,
+    # was wrong for that reason.) Warnings are errors in this configuration,
+    # so the silent cases are checked too.
+    f_ps = np.sqrt(8e4 / M_PS) / (2 * np.pi)
+    assert (kw["fs"] < 40 * f_ps) == warns
+    if warns:
+        with pytest.warns(pidjax._integrate.SamplingWarning, match=r"samples per period"):
+            pidjax.simulate(_scene1(), F0=100.0, **kw)
+    else:
+        pidjax.simulate(_scene1(), F0=100.0, **kw)
+
+
+def test_sampling_warning_in_run_lanes_and_sweep():
+    with pytest.warns(pidjax._integrate.SamplingWarning, match=r"samples per period"):
+        pidjax.run_lanes(_lanes(), [100.0, 200.0], t_end=10.0, fs=400.0, max_steps=20_000)
+    with pytest.warns(pidjax._integrate.SamplingWarning) as record:
+        _sweep(t_end=10.0, fs=400.0, F0=[100.0, 200.0, 300.0])  # 2 chunks: warned once
+    assert len(record) == 1
 
 
 # --------------------------------------------------------------------------
@@ -375,18 +399,6 @@ def test_run_lanes_refuses_unknown_mode(mode):
         pidjax.run_lanes(_lanes(), [5e3, 1e3], mode=mode, **LANE_KW)
 
 
-_LANES_GAP = (
-    "run_lanes validates only mode (and envelope, in metrics): F0, t_end, t0, "
-    "fs, tol, solver, entry_fraction, dtmin, max_steps go unchecked into the "
-    "compiled lane (a negative tol or a t_end below t0 gives a 'successful' "
-    "garbage lane, a NaN F0 a max_steps failure, fs = 0 or t_end < 0 numpy "
-    "errors naming neither). Proposed: factor simulate's argument checks "
-    "into _check_run_args(F0s, t_end, t0, fs, tol, solver, entry_fraction, "
-    "dtmin, max_steps) and call it in simulate, run_lanes and sweep"
-)
-
-
-@xfail(_LANES_GAP)
 @pytest.mark.parametrize(
     "kw, name",
     [
@@ -401,6 +413,11 @@ _LANES_GAP = (
         (dict(solver="rk4"), "solver"),
         (dict(dtmin=-1.0), "dtmin"),
         (dict(entry_fraction=0.0), "entry_fraction"),
+        (dict(F0s=[[5e3, 1e3]]), "F0"),
+        (dict(t0=np.array([1e-3, 1e-3])), "t0"),
+        (dict(max_steps=0), "max_steps"),
+        (dict(max_steps=2.5), "max_steps"),
+        (dict(pad_to=0), "pad_to"),
     ],
 )
 def test_run_lanes_refuses_bad_arguments(kw, name):
@@ -429,12 +446,6 @@ def test_sweep_refuses_bad_arguments(kw, match):
         _sweep(**kw)
 
 
-@xfail("sweep validates F0, ensemble >= 1 and the scene kind only: ensemble = "
-       "2.5 raises a TypeError naming no argument, scale = NaN makes every "
-       "perturbed lane fail at run time, chunk_size = -1 fails in xr.concat, "
-       "t_end / fs / tol are not checked (see run_lanes); a list of non-scenes "
-       "raises AttributeError. Proposed: check int ensemble >= 1, finite scale, "
-       "int chunk_size >= 1 and the run arguments (_check_run_args) on entry")  # fmt: skip
 @pytest.mark.parametrize(
     "kw, name",
     [
@@ -445,6 +456,12 @@ def test_sweep_refuses_bad_arguments(kw, match):
         (dict(fs=NAN), "fs"),
         (dict(tol=NAN), "tol"),
         (dict(scenes=[1.0, 2.0]), "scenes"),
+        (dict(ensemble=2, scale=-1e-10), "scale"),
+        (dict(chunk_size=2.5), "chunk_size"),
+        (dict(max_steps=0), "max_steps"),
+        (dict(solver="rk4"), "solver"),
+        (dict(t0=0.1), "t_end"),  # t_end = 0.05 s < t0
+        (dict(scenes=[]), "scenes"),
     ],
 )
 def test_sweep_refuses_bad_arguments_by_name(kw, name):
@@ -468,43 +485,37 @@ def _traced_run(d0, E, C, nu, alpha_n, K, M, F0):
 _TRACED = jax.jit(_traced_run)
 _GOOD = dict(d0=0.4e-3, E=200e9, C=25.3, nu=0.3, alpha_n=6.313e-3, K=8e4, M=20.0, F0=5e3)
 
-_SILENT = (
-    "traced values skip validation and nothing checks them at run time: "
-    "the run reports success on a physically invalid scene (d0 < 0: the "
-    "granule starts 0.1 mm inside both walls, residual 600 %; E = 0: no "
-    "contact force, the granule passes through the wall; C < 0: an unstable "
-    "PS; nu >= 0.5). Proposed, in _integrate._solve: y0 = eqx.error_if(y0, "
-    "bad, msg) with bad = any initial overlap > OVERLAP_TOL R_max | E <= 0 | "
-    "C < 0 | ~(-1 < nu < 0.5) | K <= 0 | m_ps <= 0 (and in _batch._lane mark "
-    "the lane failed instead, so one bad lane does not stop a batch)"
-)
 
-
+# Each raises eqx's runtime error naming the first bad input (`_input_flags`).
+# (Before: d0 < 0 ran "successfully" with the granule 0.1 mm inside both
+# walls, residual 600 %; E = 0 let the granule pass through the wall; C < 0
+# and nu >= 0.5 ran silently; E < 0, K < 0, alpha_n < 0, M below the granule
+# mass and a NaN F0 ended with dt_min / max_steps codes naming nothing.)
 @pytest.mark.parametrize(
     "name, bad",
     [
-        pytest.param("d0", -1e-4, marks=xfail(_SILENT)),
-        pytest.param("E", 0.0, marks=xfail(_SILENT)),
+        ("d0", -1e-4),
+        ("E", 0.0),
         ("E", -200e9),
-        pytest.param("C", -25.3, marks=xfail(_SILENT)),
-        pytest.param("nu", 0.7, marks=xfail(_SILENT)),
+        ("C", -25.3),
+        ("C", 1e4),  # overdamped: C^2 > 4 K m_ps
+        ("nu", 0.7),
         ("alpha_n", -0.5),
         ("K", -8e4),
         ("M", 1.0),
         ("F0", NAN),
+        ("F0", -5e3),
     ],
 )
 def test_traced_bad_value_is_an_error_or_a_failed_run(name, bad):
     ok, finite, res = _TRACED(**{k: jnp.asarray(v) for k, v in _GOOD.items()})
     assert bool(ok) and bool(finite) and float(res) < 1e-8  # the valid baseline
     args = {k: jnp.asarray(v) for k, v in {**_GOOD, name: bad}.items()}
-    try:
-        ok, finite, res = _TRACED(**args)
-    except Exception as exc:  # eqx.error_if: an error naming the problem
-        assert re.search(rf"{name}|overlap|outside|layout", str(exc)), str(exc)
-        return
-    # Otherwise the run must be marked failed; a NaN result may only come with it.
-    assert not bool(ok), f"silent result: finite={bool(finite)}, residual={float(res)}"
+    named = rf"\b{name}\b.*\(traced"
+    if name == "d0":
+        named += r" layout\): a granule overlaps a wall"
+    with pytest.raises(Exception, match=named):
+        _TRACED(**args)
 
 
 def _moved_lane_batch():
@@ -518,21 +529,33 @@ def _moved_lane_batch():
     )  # fmt: skip
 
 
-@xfail(_SILENT)
-def test_vmapped_bad_lane_is_marked_failed():
-    try:
-        out = pidjax.run_lanes(_moved_lane_batch(), [5e3, 5e3], **LANE_KW)
-    except Exception as exc:
-        assert re.search("overlap|outside|layout", str(exc)), str(exc)
-        return
+@pytest.mark.parametrize("mode", ["map", "vmap"])
+def test_bad_lane_is_marked_failed(mode):
+    # One bad lane neither stops the batch nor passes as a result (before:
+    # lane 1 "successful", residual 1470 %).
+    out = pidjax.run_lanes(_moved_lane_batch(), [5e3, 5e3], mode=mode, **LANE_KW)
     assert out["result"][0] == 0 and out["energy_residual"][0] < 1e-8
-    assert out["result"][1] != 0, (
-        f"lane 1 'successful', residual {out['energy_residual'][1]}"
-    )
+    assert out["result"][1] == pidjax._integrate.INVALID_INPUT
+    assert pidjax._integrate.result_name(out["result"][1]) == "invalid_input"
+
+
+def test_bad_lane_is_nan_in_a_sweep():
+    # A scene built around the validation (the constructor, not custom_scene)
+    # with its granule inside the left wall: its lane is reported failed, with
+    # NaN measures, and the valid scene's lane is unaffected.
+    good = pidjax.paper_scene(1, 1)
+    bad = pidjax.Scene1D(
+        ps=good.ps, material=good.material, radii=good.radii, masses=good.masses,
+        length=good.length, positions=good.positions - 5e-4, velocities=good.velocities,
+    )  # fmt: skip
+    ds = _sweep(scenes=[good, bad], F0=[5e3])
+    assert ds["ok"].values[:, 0, 0].tolist() == [True, False]
+    assert ds["result"].values[1, 0, 0] == pidjax._integrate.INVALID_INPUT
+    assert np.isnan(ds["r_pid"].values[1, 0, 0])
+    assert np.isfinite(ds["r_pid"].values[0, 0, 0])
 
 
 @slow
-@xfail(_SILENT)
 def test_grad_at_a_bad_clearance_is_not_silent():
     # d r_pid / d d0 with d0 driven negative by an optimiser step. Measured:
     # a finite gradient (-19.9) of a run reported successful.
@@ -543,6 +566,12 @@ def test_grad_at_a_bad_clearance_is_not_silent():
     f = jax.jit(jax.value_and_grad(loss, has_aux=True))
     (value, ok), g = f(jnp.asarray(0.4e-3))
     assert bool(ok) and np.isfinite(float(g))
+    # The run-time checks do not get in the way of forward mode either: jvp
+    # gives the same derivative as reverse mode.
+    _, t = jax.jit(lambda d0: jax.jvp(lambda x: loss(x)[0], (d0,), (1.0,)))(
+        jnp.asarray(0.4e-3)
+    )
+    assert float(t) == pytest.approx(float(g), rel=1e-6)
     try:
         (value, ok), g = f(jnp.asarray(-1e-4))
     except Exception as exc:
@@ -555,19 +584,18 @@ def test_grad_at_a_bad_clearance_is_not_silent():
 # The ledger of a scene that does not start at rest
 
 
-@xfail("balance_residual assumes the system starts at rest: a granule given "
-       "an initial velocity (custom_scene(velocities=...)) has E_PID(0) > 0, "
-       "which no ledger term accounts for, so energy_residual reports "
-       "E_PID(0) / E_in (5.6e-3 here) for an exact run. Proposed, "
-       "_energy.py: residual = E_in + E0 - (...), E0 = E_PS[0] + E_PID[0], "
-       "normalised by E_in[-1] + E0")  # fmt: skip
 def test_energy_residual_counts_initial_motion():
     # Centred granule drifting at 1 mm/s: 50 um in 0.05 s, no wall reached.
     scene = _scene1d(velocities=[1e-3])
     sol, _ = run(scene, F0=100.0, t_end=0.05)
     assert int(sol.stats.impacts) == 0
-    assert corrected_residual(sol) < 1e-12  # the physics is exact ...
-    assert float(sol.energy_residual) < 1e-9  # ... the reported residual is not
+    # (Before: energy_residual was E_PID(0) / E_in = 5.6e-3 for this exact run,
+    # the ledger assuming a start at rest.)
+    assert corrected_residual(sol) < 1e-12  # the physics is exact (numpy) ...
+    assert float(sol.energy_residual) < 1e-12  # ... and so is the reported residual
+    # The normalisation counts the energy at the start: E_in + E(0).
+    E0 = 0.5 * M1 * 1e-3**2
+    assert float(sol.ledger.E_0) == pytest.approx(E0, rel=1e-12)
 
 
 # --------------------------------------------------------------------------
