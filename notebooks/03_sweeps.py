@@ -18,7 +18,7 @@
 # we run a reduced version of each figure and read the results back from disk
 # with xarray, as a later session (or another machine) would.
 #
-# About two minutes on a 2-core CPU; `PIDJAX_SMOKE=1` for a tiny version; the
+# About a minute on a 2-core CPU; `PIDJAX_SMOKE=1` for a tiny version; the
 # key figure goes to `PIDJAX_FIG_DIR` (default `../docs/figures`).
 
 # %%

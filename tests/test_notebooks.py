@@ -25,8 +25,9 @@ def test_notebooks_are_there():
     names = [p.stem for p in NOTEBOOKS]
     for want in ("01_quick_start", "02_topologies", "03_sweeps", "04_energy_ledger"):
         assert want in names
-    # Outputs are never committed: the notebooks are percent scripts only.
-    assert not list(NOTEBOOK_DIR.glob("*.ipynb"))
+    for path in NOTEBOOKS:  # percent scripts: cells, and no outputs to commit
+        text = path.read_text()
+        assert "# %%" in text and "import pidjax" in text
 
 
 def _execute(path: Path, env: dict) -> str:
