@@ -29,7 +29,9 @@ from ._dynamics import make_model as make_model
 from ._energy import Ledger as Ledger
 from ._energy import balance_residual as balance_residual
 from ._gradients import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
+from ._gradients import ForwardAdjoint as ForwardAdjoint
 from ._gradients import MeasureGrad as MeasureGrad
+from ._gradients import gradient_growth as gradient_growth
 from ._gradients import measure_fn as measure_fn
 from ._gradients import measure_grad as measure_grad
 from ._gradients import simulate_ad as simulate_ad

@@ -8,7 +8,7 @@ clearances `d0`, `dv`, the material constants `E`, `alpha_n`, `mu`, ...) and
 to the shock amplitude `F0`. Two measures make that derivative a good one
 (both measured, see docs/gradients.md):
 
-1. *Impulse-corrected velocities* (`ImpulseFlatModel`, 1D scenes). The
+1. *Impulse-corrected velocities* (`ImpulseFlatModel`, `ImpulseFlatModel2D`). The
    damping force `gamma delta^(1/4) delta'` has a `delta^(-3/4)` Jacobian at
    contact onset: with the raw formulation a stage just past an onset
    multiplies tangents by ~1e15 (measured: d r_pid / d d0 = -6e19 /m against a
@@ -22,8 +22,10 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
    predicted event time, and entry and exit steps are kept to 1e-4 of the
    Hertz time: then 1e-4 against central differences.
 
-2D scenes have no impulse formulation yet: they use the raw formulation
-with moving step ends (see docs/gradients.md for what that gives).
+In 2D the friction force keeps the full Eq. 2 normal force (its Jacobian
+still carries `mu tanh(k_s slip) delta^(-3/4)`), and resting or chattering
+contacts (overlaps below the controller's floor, left to error control)
+open inside steps: there the derivative is not reliable (docs/gradients.md).
 
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
@@ -52,9 +54,16 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax._adjoint import _inner_loop, _outer_loop
 
-from ._contact import _safe_pow
+from ._contact import _safe_pow, friction_magnitude, normal_force
 from ._controller import ContactAwareController
-from ._dynamics import FlatModel, HalfSineShock, Model1D, _pairs, make_model
+from ._dynamics import (
+    FlatModel,
+    HalfSineShock,
+    Model1D,
+    _pair_incidence,
+    _pairs,
+    make_model,
+)
 from ._energy import ledger_from_states
 from ._integrate import Solution, SolverStats
 from ._metrics import METRIC_KEYS, metrics
@@ -234,6 +243,144 @@ class ImpulseFlatModel(eqx.Module):
         return self.flat.error_scales()
 
 
+class ImpulseFlatModel2D(eqx.Module):
+    """`ImpulseFlatModel` for 2D scenes (normal damping moved into impulses).
+
+    The state carries `u_i = v_i - I_i / m_i` with the damping impulses
+    `I_i = sum_c (-/+) Q_c n_c` (first/second body of contact c, `Q_c =
+    (4/5) gamma_c delta_c^(5/4)`) and `u_z = z' - R_z / m_ps` with `R_z` the
+    x-component of the side walls' impulses. `-D n = -d(Q n)/dt + Q n'`, so
+    `m_i u_i' = F_el + F_friction + sum_pairs (+/-) Q n'` (`n' = (d' - n (n .
+    d')) / r` for a pair, zero for a wall). Friction keeps the full normal
+    force of Eq. 2 (its Jacobian carries `mu tanh(k_s slip) delta^(-3/4)`).
+    Ledger: `P~ = P_ps - R_z z'`, `W~ = W_vis - sum Q delta'`; `to_physical`
+    maps back.
+    """
+
+    flat: FlatModel
+
+    @classmethod
+    def build(cls, model):
+        flat, y0 = FlatModel.build(model)
+        self = cls(flat=flat)
+        return self, self.from_physical(y0)
+
+    @property
+    def model(self):
+        return self.flat.model
+
+    @property
+    def flow(self):
+        return self.flat.flow
+
+    @property
+    def scene(self):
+        return self.flat.scene
+
+    def _impulses(self, y):
+        """Granule impulses (N, 2) [N s], PS x-impulse [N s], Q (C,), pair normals."""
+        s = self.scene
+        N = s.n_granules
+        delta, _, _, normal, _, A, m_eff, _ = self.model._candidates(y)
+        gamma = s.material.alpha_n * jnp.sqrt(m_eff * A)
+        Q = 0.8 * gamma * _safe_pow(delta, 1.25)
+        imp_c = -Q[:, None] * normal  # impulse on the first body of each contact
+        n_w = 4 * N
+        imp_w = imp_c[:n_w].reshape(4, N, 2)
+        imp = jnp.sum(imp_w, axis=0) + _pair_incidence(N).T @ imp_c[n_w:]
+        r_z = -jnp.sum(imp_w[..., 0])
+        return imp, r_z, Q
+
+    def _velocities(self, s):
+        imp, r_z, _ = self._impulses(s)
+        return s.z_dot + r_z / self.scene.ps.m, s.vel + imp / self.scene.masses[:, None]
+
+    def to_physical_tree(self, yt):
+        s = self.flat.unravel(yt)
+        imp, r_z, Q = self._impulses(s)
+        z_dot = s.z_dot + r_z / self.scene.ps.m
+        vel = s.vel + imp / self.scene.masses[:, None]
+        y = eqx.tree_at(lambda t: (t.z_dot, t.vel), s, (z_dot, vel))
+        delta_dot = self.model._candidates(y)[1]
+        return eqx.tree_at(
+            lambda t: (t.P_ps, t.W_vis),
+            y,
+            (s.P_ps + r_z * z_dot, s.W_vis + jnp.sum(Q * delta_dot)),
+        )
+
+    def to_physical(self, yt):
+        return jax.flatten_util.ravel_pytree(self.to_physical_tree(yt))[0]
+
+    def from_physical(self, y_flat):
+        y = self.flat.unravel(y_flat)
+        imp, r_z, Q = self._impulses(y)
+        delta_dot = self.model._candidates(y)[1]
+        s = eqx.tree_at(
+            lambda t: (t.z_dot, t.vel, t.P_ps, t.W_vis),
+            y,
+            (
+                y.z_dot - r_z / self.scene.ps.m,
+                y.vel - imp / self.scene.masses[:, None],
+                y.P_ps - r_z * y.z_dot,
+                y.W_vis - jnp.sum(Q * delta_dot),
+            ),
+        )
+        return jax.flatten_util.ravel_pytree(s)[0]
+
+    def interaction(self, t, yt):
+        s = self.flat.unravel(yt)
+        sc = self.scene
+        ps, mat, N = sc.ps, sc.material, sc.n_granules
+        _, r_z, Q = self._impulses(s)
+        y = self.to_physical_tree(yt)
+        g = self.model.interaction(t, y)  # physical rates, full forces
+        delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
+        nf = normal_force(delta, delta_dot, A, m_eff, mat.alpha_n)
+        fr = friction_magnitude(nf.total, slip, mat.mu, mat.k_s)
+        elastic = A * _safe_pow(delta, 1.5)
+        force_c = -elastic[:, None] * normal - fr[:, None] * tangent  # no damping
+        n_w = 4 * N
+        force_w = force_c[:n_w].reshape(4, N, 2)
+        B = _pair_incidence(N)
+        # Rotation of the pair normals: Q n' on the first body, -Q n' on the second.
+        i, j = _pairs(N)
+        d = y.pos[j] - y.pos[i]
+        r = jnp.sqrt(jnp.sum(d**2, axis=-1))
+        r = jnp.where(r > 0, r, 1.0)
+        n_p = normal[n_w:]
+        dd = y.vel[j] - y.vel[i]
+        n_dot = (dd - n_p * jnp.sum(n_p * dd, axis=-1, keepdims=True)) / r[:, None]
+        force = jnp.sum(force_w, axis=0) + B.T @ (force_c[n_w:] + Q[n_w:, None] * n_dot)
+        F_d = -jnp.sum(force_w[..., 0])
+        F = self.model.shock(t)
+        z_acc = g.z_dot - (ps.K * y.z + ps.C * y.z_dot) / ps.m
+        ydot = eqx.tree_at(
+            lambda a: (a.z, a.z_dot, a.pos, a.vel),
+            jtu.tree_map(jnp.zeros_like, y),
+            (y.z_dot, z_acc, y.vel, g.vel),
+        )
+        _, delta_ddot = jax.jvp(lambda q: self.model._candidates(q)[1], (y,), (ydot,))
+        out = eqx.tree_at(
+            lambda a: (a.z, a.z_dot, a.pos, a.vel, a.P_ps, a.W_vis),
+            g,
+            (
+                r_z / ps.m,
+                (F + F_d) / ps.m - ps.C * r_z / ps.m**2,
+                self._impulses(s)[0] / sc.masses[:, None],
+                force / sc.masses[:, None],
+                (F + F_d) * y.z_dot - r_z * z_acc,
+                -jnp.sum(Q * delta_ddot),
+            ),
+        )
+        return jax.flatten_util.ravel_pytree(out)[0]
+
+    vector_field = ImpulseFlatModel.vector_field
+    free_flow = ImpulseFlatModel.free_flow
+    contact_gaps = ImpulseFlatModel.contact_gaps
+    gap_acceleration_bound = ImpulseFlatModel.gap_acceleration_bound
+    error_scales = ImpulseFlatModel.error_scales
+
+
 class TangentController(ContactAwareController):
     """The contact-aware controller, with step ends that move with contact events.
 
@@ -330,7 +477,8 @@ def _solve_ad(
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
     flat, y0 = FlatModel.build(model)
     if formulation == "impulse":
-        args, y0 = ImpulseFlatModel.build(model)
+        cls = ImpulseFlatModel if isinstance(scene, Scene1D) else ImpulseFlatModel2D
+        args, y0 = cls.build(model)
         fn = lambda t, y, a: a.to_physical(y)  # noqa: E731
     else:
         args = flat
@@ -444,25 +592,23 @@ def simulate_ad(
             `diffrax.RecursiveCheckpointAdjoint` (None: log2(max_steps)-ish,
             diffrax's default). Memory ~ checkpoints x state size.
         max_steps: step budget (sets the reverse-mode checkpoint default).
-        formulation: "impulse" (1D default: impulse-corrected velocities,
-            bounded Jacobians at onset) or "standard" (2D default: the raw
-            velocities, as `simulate`).
+        formulation: "impulse" (default: impulse-corrected velocities,
+            `ImpulseFlatModel` / `ImpulseFlatModel2D`, bounded Jacobians at
+            onset) or "standard" (the raw velocities, as `simulate`).
         track_events: step ends carry the tangents of contact events
             (`TangentController`); False differentiates on a frozen grid.
         entry_fraction: first step into a contact / Hertz time [-].
         dtmin: smallest step [s].
 
     Returns:
-        A `Solution` (the 1D impulse formulation returns physical states).
+        A `Solution` (physical states, whatever the formulation).
     """
     if formulation is None:
-        formulation = "impulse" if isinstance(scene, Scene1D) else "standard"
+        formulation = "impulse"
     if formulation not in ("impulse", "standard"):
         raise ValueError(
             f"formulation must be 'impulse' or 'standard', got {formulation!r}"
         )
-    if formulation == "impulse" and not isinstance(scene, Scene1D):
-        raise ValueError("formulation='impulse' is implemented for 1D scenes only")
     dtype = jnp.result_type(float)
     if n_samples is None:
         n = int(round(float(t_end) * fs)) + 1
@@ -659,3 +805,106 @@ class _MeasureFn(eqx.Module):
             envelope=self.envelope, **dict(self.options),
         )  # fmt: skip
         return f(params)
+
+
+@eqx.filter_jit
+def _growth_point(scene_fn, name, params, F0, t_end, n_samples, tol, rel_steps):
+    dtype = jnp.result_type(float)
+
+    def f(x):
+        p = dict(params, **{name: x})
+        amp = p.pop("F0", F0)
+        sol = simulate_ad(scene_fn(**p), F0=amp, t_end=t_end, n_samples=n_samples, tol=tol)
+        m = metrics(sol)
+        return jnp.stack([m["r_pid"], m["bandwidth_ps"]]), (sol.stats.impacts, sol.ok)
+
+    x0 = jnp.asarray(params[name], dtype)
+    val, tan, (impacts, ok) = jax.jvp(f, (x0,), (jnp.ones_like(x0),), has_aux=True)
+    fds = []
+    for r in rel_steps:
+        h = jnp.abs(x0) * r
+        fds.append((f(x0 + h)[0] - f(x0 - h)[0]) / (2 * h))
+    return val, tan, jnp.stack(fds), impacts, ok
+
+
+def gradient_growth(
+    horizons,
+    *,
+    scene_fn=None,
+    params=None,
+    name: str = "d0",
+    F0=5e3,
+    n_samples: int = 2001,
+    tol=1e-9,
+    rel_steps=(1e-5, 1e-7),
+):
+    """How the pathwise derivative grows with the horizon (the chaos argument).
+
+    For each horizon T: `r_pid` and `bandwidth_ps` over [0, T] (n_samples
+    samples: one compilation for every T), their forward-mode derivatives in
+    `name`, central differences at the relative steps `rel_steps`, and the
+    impact count. Where the dynamics is smooth all agree; past a few
+    Lyapunov times the pathwise derivative grows exponentially and the
+    differences stop converging.
+
+    Args:
+        horizons: horizons [s].
+        scene_fn: scene from the parameters other than F0 (default 1 granule,
+            Config 1: `lambda d0: paper_scene(1, 1, d0=d0)`).
+        params: parameter values (default {"d0": 4e-4}).
+        name: the parameter differentiated.
+        F0: shock amplitude [N] (unless params has "F0").
+        n_samples: samples per run.
+        tol: solver tolerance.
+        rel_steps: relative steps of the central differences.
+
+    Returns:
+        dict of numpy arrays: "horizon" (T,), "value" (T, 2), "pathwise"
+        (T, 2), "fd" (T, len(rel_steps), 2), "impacts" (T,), "ok" (T,);
+        the last axis is (r_pid [%], bandwidth_ps [rad/s]), derivatives per
+        unit of `name`.
+    """
+    import numpy as np
+
+    if scene_fn is None:
+        scene_fn = _default_growth_scene
+    params = {"d0": 4e-4} if params is None else dict(params)
+    dtype = jnp.result_type(float)
+    params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
+    out = {k: [] for k in ("value", "pathwise", "fd", "impacts", "ok")}
+    for T in horizons:
+        val, tan, fd, imp, ok = _growth_point(
+            scene_fn, name, params, F0, jnp.asarray(T, dtype), n_samples,
+            jnp.asarray(tol, dtype), tuple(rel_steps),
+        )  # fmt: skip
+        for k, v in zip(out, (val, tan, fd, imp, ok)):
+            out[k].append(np.asarray(v))
+    res = {k: np.stack(v) for k, v in out.items()}
+    res["horizon"] = np.asarray(horizons, dtype=float)
+    return res
+
+
+def _default_growth_scene(d0):
+    from ._scene import paper_scene
+
+    return paper_scene(1, 1, d0=d0)
+
+
+def _simulate_differentiable(scene, *, n, throw, solver, **kw):
+    """`simulate(..., differentiable=mode)`: `simulate_ad` with simulate's `throw`."""
+    from ._integrate import result_name
+
+    if solver != "lawson5":
+        raise ValueError(f"differentiable runs use solver='lawson5', got {solver!r}")
+    sol = simulate_ad(scene, n_samples=n, **kw)
+    if throw:
+        try:
+            ok = bool(sol.ok)
+        except jax.errors.ConcretizationTypeError:
+            ok = True  # traced: the result code travels in sol.stats.result
+        if not ok:
+            raise RuntimeError(
+                f"simulate failed: {result_name(sol.stats.result)} after "
+                f"{int(sol.stats.steps)} accepted steps; pass throw=False to inspect it."
+            )
+    return sol

@@ -430,6 +430,7 @@ def simulate(
     max_steps: int = 4_000_000,
     throw: bool = True,
     allow_float32: bool = False,
+    differentiable: str | None = None,
 ) -> Solution:
     """Integrate the PS + PID response to the half-sine shock (Eq. 1-2).
 
@@ -461,6 +462,11 @@ def simulate(
         throw: raise `RuntimeError` if the solve failed (when not traced). With
             `throw=False` the result code is in `sol.stats.result` and `sol.ok`.
         allow_float32: permit float32 (not shown accurate; see README).
+        differentiable: None (the fast solve: `jax.grad` through it runs but
+            its derivatives are wrong at contact onsets, and `jax.jvp` raises),
+            or "forward" / "reverse": solve with `pidjax.simulate_ad` in that
+            AD mode (derivatives checked against finite differences; see
+            `pidjax._gradients`).
 
     Returns:
         A `Solution` sampled at `fs` on [0, t_end].
@@ -504,6 +510,14 @@ def simulate(
         entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
         f_ps=_ps_frequency(scene),
     )  # fmt: skip
+    if differentiable is not None:
+        from ._gradients import _simulate_differentiable
+
+        return _simulate_differentiable(
+            scene, n=n, throw=throw, solver=solver, F0=F0, t_end=t_end, t0=t0,
+            tol=tol, mode=differentiable, entry_fraction=entry_fraction,
+            dtmin=dtmin, max_steps=max_steps,
+        )  # fmt: skip
     ts = jnp.linspace(0.0, float(t_end), n)
     dtype = jnp.result_type(float)
     sol = _solve(

@@ -1,0 +1,155 @@
+"""Time and memory of value-and-gradient of the metrics against a forward run.
+
+For each case (1 granule Config 1 over 10 s, 3 granules over 1 s, 5 kN):
+
+- `simulate`: `pidjax.simulate` + `metrics` (the production forward run);
+- `simulate_ad`: the gradient-friendly solve (impulse formulation in 1D,
+  event-tracking controller with 1e-4 entry steps) + `metrics`, values only;
+- `fwd-1p`, `fwd-3p`: `measure_grad(mode="forward")` in 1 and 3 parameters;
+- `rev-Nck`: `measure_grad(mode="reverse")`, 3 parameters, one measure
+  (a single backward pass), N diffrax checkpoints.
+
+Time: median of `--reps` runs after compilation (wall clock, CPU). Memory:
+XLA's compile-time `memory_analysis()` of the jitted computation
+(arguments + outputs + temporaries: what the buffers need), not the process
+RSS. Prints a table; `--out` writes JSON.
+
+    python sweeps/bench_grad.py            # the table of docs/gradients.md
+    python sweeps/bench_grad.py --smoke    # tiny horizons (test_gradients.py)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import pidjax  # noqa: E402
+from pidjax._gradients import _measure_grad, _MeasureFn  # noqa: E402
+
+
+def scene1(d0, E, alpha_n):
+    return pidjax.paper_scene(1, 1, d0=d0, E=E, alpha_n=alpha_n)
+
+
+def scene3(d0, dv, mu):
+    return pidjax.paper_scene(3, 1, d0=d0, dv=dv, mu=mu)
+
+
+CASES = {
+    "1 granule": (scene1, {"d0": 4e-4, "E": 200e9, "alpha_n": 6.313e-3}),
+    "3 granules": (scene3, {"d0": 7e-3, "dv": 11.4e-3, "mu": 0.099}),
+}
+
+
+def _mem(jitted, *args):
+    ma = jitted.lower(*args).compile().memory_analysis()
+    if ma is None:
+        return float("nan")
+    return (
+        ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
+    ) / 2**20
+
+
+def _time(fn, reps):
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    compile_s = time.perf_counter() - t
+    runs = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t)
+    return compile_s, statistics.median(runs)
+
+
+def bench_case(name, t_end, reps, F0=5e3, tol=1e-9):
+    scene_fn, params = CASES[name]
+    dtype = jnp.result_type(float)
+    params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
+    rows = []
+
+    def fwd_run(p):
+        sol = pidjax.simulate(scene_fn(**p), F0=F0, t_end=t_end, tol=tol, throw=False)
+        m = pidjax.metrics(sol)
+        return m["r_pid"], m["bandwidth_ps"], sol.stats.steps
+
+    def ad_run(p):
+        sol = pidjax.simulate_ad(scene_fn(**p), F0=F0, t_end=t_end, tol=tol)
+        m = pidjax.metrics(sol)
+        return m["r_pid"], m["bandwidth_ps"], sol.stats.steps
+
+    for label, f in (("simulate", fwd_run), ("simulate_ad", ad_run)):
+        j = jax.jit(f)
+        c, t = _time(lambda j=j: j(params), reps)
+        steps = int(j(params)[2])
+        rows.append(dict(case=name, run=label, compile_s=c, time_s=t,
+                         mem_mib=_mem(j, params), steps=steps))  # fmt: skip
+
+    def grad_row(label, names, mode, measures, checkpoints=None):
+        p = {k: params[k] for k in names}
+        fixed = {k: v for k, v in params.items() if k not in names}
+        kw = dict(tol=tol)
+        if checkpoints is not None:
+            kw["checkpoints"] = checkpoints
+        f = _MeasureFn(
+            lambda **q: scene_fn(**q, **fixed), F0, float(t_end), measures, "energy",
+            tuple(sorted(dict(kw, mode=mode).items())),
+        )  # fmt: skip
+        j = eqx.filter_jit(lambda q: _measure_grad(f, q, mode))
+        c, t = _time(lambda: j(p), reps)
+        g = j(p)
+        rows.append(dict(case=name, run=label, compile_s=c, time_s=t,
+                         mem_mib=_mem(j, p), steps=int(g.steps)))  # fmt: skip
+
+    names = list(params)
+    both = ("r_pid", "bandwidth_ps")
+    grad_row("fwd-1p", names[:1], "forward", both)
+    grad_row("fwd-3p", names, "forward", both)
+    grad_row("rev-default-ck", names, "reverse", ("r_pid",))
+    grad_row("rev-1000ck", names, "reverse", ("r_pid",), checkpoints=1000)
+    base = rows[0]["time_s"]
+    for r in rows:
+        r["ratio"] = r["time_s"] / base
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny horizons, 1 rep")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--out", default=None, help="JSON output path")
+    a = ap.parse_args(argv)
+    horizons = {"1 granule": 10.0, "3 granules": 1.0}
+    reps = a.reps
+    if a.smoke:
+        horizons = {"1 granule": 0.02}
+        reps = 1
+    rows = []
+    for name, t_end in horizons.items():
+        rows += bench_case(name, t_end, reps)
+    head = (
+        f"{'case':11s} {'run':15s} {'steps':>7s} {'compile s':>9s} {'time s':>9s} "
+        f"{'memory MiB':>10s} {'value_and_grad / forward':>24s}"
+    )
+    print(head)
+    for r in rows:
+        print(
+            f"{r['case']:11s} {r['run']:15s} {r['steps']:7d} {r['compile_s']:9.1f} "
+            f"{r['time_s']:9.4f} {r['mem_mib']:10.2f} {r['ratio']:24.2f}"
+        )
+    if a.out:
+        with open(a.out, "w") as fh:
+            json.dump(dict(horizons=horizons, reps=reps, rows=rows), fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,194 @@
+"""Pathwise derivatives (`pidjax.measure_grad`) against central finite differences.
+
+Smooth regime only: 1 granule, Config 1, 5 kN, 0.05 s (10 impacts), tol
+1e-11. The finite differences difference the same numerical function (the
+values `measure_grad` returns, so no second compilation); their step is not
+chosen by hand but by step halving: the estimate is taken where two
+successive steps agree best, and that agreement must itself be within the
+tolerance, or the test fails for want of a resolved difference quotient.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.integrate
+
+import pidjax
+
+T1 = 0.05  # s
+TOL = 1e-11
+P1 = {"d0": 4e-4, "F0": 5e3, "E": 200e9, "alpha_n": 6.313e-3}
+M1 = ("r_pid", "r_ps", "bandwidth_ps")
+REL = 1e-4  # pathwise vs central differences, relative
+
+
+def scene1(d0, E, alpha_n):
+    return pidjax.paper_scene(1, 1, d0=d0, E=E, alpha_n=alpha_n)
+
+
+def grad1(params, mode="forward", measures=M1 + ("E_in",)):
+    return pidjax.measure_grad(
+        scene1, params, t_end=T1, measures=measures, tol=TOL, mode=mode
+    )
+
+
+def central_fd(values, p0, name, measures, rel_steps):
+    """Central differences of `values(params) -> dict` in `name`, by step halving.
+
+    Returns measure -> (estimate, disagreement of the two best-agreeing
+    successive steps, relative).
+    """
+    ests = []
+    for r in rel_steps:
+        h = abs(p0[name]) * r
+        vp = values({**p0, name: p0[name] + h})
+        vm = values({**p0, name: p0[name] - h})
+        ests.append({m: (float(vp[m]) - float(vm[m])) / (2 * h) for m in measures})
+    out = {}
+    for m in measures:
+        d = np.array([e[m] for e in ests])
+        gaps = np.abs(np.diff(d)) / np.maximum(np.abs(d[1:]), 1e-300)
+        k = int(np.argmin(gaps))
+        out[m] = (d[k + 1], gaps[k])
+    return out
+
+
+HALVING = tuple(1e-3 * 0.5**k for k in range(14))  # relative steps 1e-3 .. 1.2e-7
+
+
+@pytest.fixture(scope="module")
+def base1():
+    g = grad1(P1)
+    assert bool(g.ok)
+    assert 5 <= int(g.impacts) <= 20  # a few impacts: the smooth regime
+    return g
+
+
+@pytest.mark.parametrize("name", ["d0", "F0", "E", "alpha_n"])
+def test_forward_matches_central_differences_1d(base1, name):
+    fd = central_fd(lambda p: grad1(p).values, P1, name, M1, HALVING)
+    for m in M1:
+        est, spread = fd[m]
+        pw = float(base1.grads[m][name])
+        assert spread < REL, (m, name, est, spread)  # the FD itself is resolved
+        assert abs(pw - est) <= REL * abs(est), (m, name, pw, est, spread)
+
+
+def test_input_energy_derivative_in_F0_is_exact(base1):
+    # The PS does not touch the granule during the 1 ms pulse (first impact
+    # after it), so E_in is quadratic in F0: dE_in/dF0 = 2 E_in / F0.
+    E_in = float(base1.values["E_in"])
+    assert float(base1.grads["E_in"]["F0"]) == pytest.approx(2 * E_in / P1["F0"], rel=1e-8)
+    assert float(base1.grads["E_in"]["d0"]) == 0.0
+
+
+def _ps_amplitude(F0, t0=1e-3):
+    """First peak of z of the PS alone (m = M - m_granule) under the half-sine [m].
+
+    Independent of pidjax: scipy on the linear ODE, rtol 1e-12, then the
+    turning point of the closed-form free response.
+    """
+    m, K, C = 20.0 - 1.2, 8e4, 25.30
+
+    def rhs(t, y):
+        return [y[1], (F0 * np.sin(np.pi * t / t0) - K * y[0] - C * y[1]) / m]
+
+    z0, v0 = scipy.integrate.solve_ivp(rhs, (0, t0), [0.0, 0.0], rtol=1e-12, atol=1e-16).y[
+        :, -1
+    ]
+    beta, wd = C / (2 * m), np.sqrt(K / m - (C / (2 * m)) ** 2)
+    # Free response after t0: z = e^{-beta s}(z0 cos + (v0 + beta z0)/wd sin);
+    # z' = 0 at tan(wd s) = (v0) / (wd z0 + beta (v0 + beta z0) / wd).
+    s = np.arctan2(v0, wd * z0 + beta * (v0 + beta * z0) / wd) / wd
+    return np.exp(-beta * s) * (
+        z0 * np.cos(wd * s) + (v0 + beta * z0) / wd * np.sin(wd * s)
+    )
+
+
+@pytest.mark.parametrize("offset", [0.0, -1e-9, 1e-9, -1e-6])
+def test_finite_gradients_at_contact_onset(offset):
+    # The clearance equals the PS amplitude: the wall just grazes the granule.
+    A = _ps_amplitude(P1["F0"])
+    g = grad1({**P1, "d0": A * (1 + offset)})
+    assert bool(g.ok)
+    assert int(g.impacts) <= 1
+    for m in M1 + ("E_in",):
+        for name in P1:
+            assert np.isfinite(float(g.grads[m][name])), (offset, m, name)
+    # Just past grazing the granule takes nearly nothing: r_pid ~ 0.
+    assert float(g.values["r_pid"]) < 1e-3
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="mode"):
+        pidjax.measure_grad(scene1, P1, t_end=T1, mode="sideways")
+    with pytest.raises(ValueError, match="impacts"):
+        pidjax.measure_grad(scene1, P1, t_end=T1, measures=["impacts"])
+    with pytest.raises(ValueError, match="F0"):
+        pidjax.measure_grad(scene1, {"d0": 4e-4, "E": 2e11, "alpha_n": 6e-3}, t_end=T1)
+
+
+@pytest.mark.slow
+def test_reverse_equals_forward_1d(base1):
+    g = grad1(P1, mode="reverse")
+    for m in M1 + ("E_in",):
+        assert float(g.values[m]) == float(base1.values[m])
+        for name in P1:
+            f, r = float(base1.grads[m][name]), float(g.grads[m][name])
+            assert r == pytest.approx(f, rel=1e-9, abs=1e-12 * abs(f) + 1e-300), (m, name)
+
+
+def scene3(d0, dv, mu):
+    return pidjax.paper_scene(3, 1, d0=d0, dv=dv, mu=mu)
+
+
+P3 = {"d0": 7e-3, "dv": 11.4e-3, "mu": 0.099}
+M3 = ("r_pid", "r_ps")
+
+
+def grad3(params):
+    return pidjax.measure_grad(scene3, params, F0=5e3, t_end=0.05, measures=M3, tol=1e-10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mu", "d0"])
+def test_stack_matches_central_differences_2d(name):
+    # 3 granules, 5 kN, 0.05 s: 4 impacts, no ceiling contact.
+    g = grad3(P3)
+    assert bool(g.ok) and int(g.impacts) >= 2
+    fd = central_fd(lambda p: grad3(p).values, P3, name, M3, HALVING)
+    for m, (est, spread) in fd.items():
+        assert spread < REL, (m, est, spread)
+        assert abs(float(g.grads[m][name]) - est) <= REL * abs(est), (m, est)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="chatter against the ceiling (dv = 0.2 mm: 90 impacts in 0.05 s): "
+    "touches below the controller's overlap floor open inside steps and the "
+    "pathwise d/d dv is wrong by orders of magnitude (measured 3e12 /m); fix: event "
+    "tracking of resting touches",
+)
+def test_dv_at_ceiling_chatter_matches_central_differences_2d():
+    p = {**P3, "dv": 2e-4}
+    g = grad3(p)
+    fd = central_fd(lambda q: grad3(q).values, p, "dv", ("r_ps",), HALVING)
+    est, _ = fd["r_ps"]
+    assert abs(float(g.grads["r_ps"]["dv"]) - est) <= 1e-2 * abs(est)
+
+
+@pytest.mark.slow
+def test_bench_grad_smoke(tmp_path):
+    script = Path(__file__).parents[1] / "sweeps" / "bench_grad.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--smoke", "--out", str(tmp_path / "b.json")],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "value_and_grad / forward" in out.stdout
