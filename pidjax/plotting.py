@@ -184,6 +184,8 @@ class GranuleAnimation:
         frame_indices: the sample index into `sol.ts` of each frame.
         times: the time of each frame [s].
         granules: the Circle patches, in granule order (centres and radii in mm).
+        spokes: in 2D, one line per granule from its centre to its rim at the
+            rotation angle (the integral of `sol.spins`, zero at t = 0); empty in 1D.
         container: the Rectangle of the container [mm].
         fps: frames per second of the written animation [1/s].
 
@@ -192,8 +194,10 @@ class GranuleAnimation:
     (slower: it redraws the whole figure for every frame).
     """
 
-    def __init__(self, figure, frame_indices, times, granules, container, update, fps):
+    def __init__(self, figure, frame_indices, times, granules, container, update, fps,
+                 spokes=()):  # fmt: skip
         self.figure = figure
+        self.spokes = list(spokes)
         self.frame_indices = frame_indices
         self.times = times
         self.granules = granules
@@ -301,7 +305,8 @@ def animate(
     floor at y = 0) and every granule as a circle of its true radius at its
     lab-frame centre (`sol.positions`), in millimetres, to scale. A 1D scene
     is drawn as a channel of height `2 max(radii)` with the centres on its
-    mid-line. Bottom: z(t) [mm] with a marker at the frame's time.
+    mid-line. In 2D a spoke in each granule shows its rotation. Bottom: z(t)
+    [mm] with a marker at the frame's time.
 
     Frames are every k-th sample of the window (`frame_indices`), at most
     `max_frames`, so a 10-s record animates in seconds. The PS oscillates at
@@ -342,6 +347,14 @@ def animate(
     else:
         length, height = (mm * float(s) for s in np.asarray(scene.size))
         xy = pos
+        spins = np.asarray(sol.spins)  # rotation angle: trapezoidal integral [rad]
+        dt = np.diff(ts)[:, None]
+        theta = np.concatenate(
+            [
+                np.zeros((1, spins.shape[1])),
+                np.cumsum(0.5 * dt * (spins[1:] + spins[:-1]), 0),
+            ]
+        )
 
     fig = Figure(figsize=(6.4, 5.0), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
@@ -361,6 +374,11 @@ def animate(
         c = Circle(tuple(xy[i, g]), radii[g], color=f"C{g % 10}", alpha=0.8)
         ax.add_patch(c)
         circles.append(c)
+    spokes = []
+    if scene.ndim == 2:
+        for _ in range(radii.size):
+            (line,) = ax.plot([], [], color="k", lw=1)
+            spokes.append(line)
     label = ax.set_title("t = 0.0000 s", fontsize=9)  # the frame's time
 
     stride = max(1, (idx[-1] - idx[0] + 1) // 2000)  # trace: at most ~2000 points
@@ -377,14 +395,18 @@ def animate(
         container.set_x(z[j])
         for g, c in enumerate(circles):
             c.set_center(tuple(xy[j, g]))
+        for g, line in enumerate(spokes):
+            cx, cy = xy[j, g]
+            end = (cx + radii[g] * np.cos(theta[j, g]), cy + radii[g] * np.sin(theta[j, g]))
+            line.set_data([cx, end[0]], [cy, end[1]])
         marker.set_data([ts[j]], [z[j]])
         label.set_text(f"t = {ts[j]:.4f} s")
-        return [container, *circles, marker, label]
+        return [container, *circles, *spokes, marker, label]
 
     update(0)
     fig.canvas.draw()  # lay out once; the layout engine is not re-run per frame
     fig.set_layout_engine("none")
-    anim = GranuleAnimation(fig, idx, ts[idx], circles, container, update, fps)
+    anim = GranuleAnimation(fig, idx, ts[idx], circles, container, update, fps, spokes)
     if path is not None:
         anim.save(path, progress=progress)
     return anim

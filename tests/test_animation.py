@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.integrate import cumulative_trapezoid
 
 import pidjax
 from pidjax.plotting import animate, frame_indices
@@ -77,6 +78,20 @@ def test_positions_2d(tmp_path):
     with Image.open(tmp_path / "b.gif") as im:
         assert im.n_frames == 12
     _check_artists(anim, sol)
+    # Spokes: rim at the rotation angle, the integral of the spin (scipy's trapezoid).
+    theta = cumulative_trapezoid(
+        np.asarray(sol.spins), np.asarray(sol.ts), axis=0, initial=0
+    )
+    assert np.ptp(theta) > 0.1  # the granules do turn [rad]
+    for k in (0, 5, 11):
+        anim.update(k)
+        j = anim.frame_indices[k]
+        for g, line in enumerate(anim.spokes):
+            (x0, x1), (y0, y1) = line.get_data()
+            r = 1e3 * float(sol.scene.radii[g])
+            assert (x0, y0) == pytest.approx(tuple(1e3 * np.asarray(sol.positions[j, g])))
+            assert x1 - x0 == pytest.approx(r * np.cos(theta[j, g]), abs=1e-9)
+            assert y1 - y0 == pytest.approx(r * np.sin(theta[j, g]), abs=1e-9)
 
 
 def test_frame_indices_bounded():
