@@ -70,5 +70,5 @@ def test_readme_command_parses_and_its_scenes_exist(argv, capsys):
     # The scenes the command would simulate can be built (no solve: cheap).
     if args.command == "run":
         pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
-    else:
+    elif args.command == "sweep":
         assert sweep_scenes(args.granules, args.configs, args.d0, args.dv)
