@@ -41,6 +41,10 @@ from ._integrate import SolverStats as SolverStats
 from ._integrate import simulate as simulate
 from ._metrics import METRIC_KEYS as METRIC_KEYS
 from ._metrics import metrics as metrics
+from ._optimize import DesignHistory as DesignHistory
+from ._optimize import optimize_container as optimize_container
+from ._optimize import smoothed_gradient as smoothed_gradient
+from ._optimize import smoothed_objective as smoothed_objective
 from ._scene import Material as Material
 from ._scene import PrimaryStructure as PrimaryStructure
 from ._scene import Scene1D as Scene1D

@@ -386,7 +386,7 @@ def _optimize_parser(sub):
     p.add_argument("--pairs", type=int, default=4, help="antithetic pairs per step [-]")
     p.add_argument("--sigma", type=float, default=0.05, help="relative design scatter [-]")
     p.add_argument(
-        "--lr", type=float, default=0.2, help="Adam learning rate on the mapped variables"
+        "--lr", type=float, default=0.1, help="Adam learning rate on log(design) [-]"
     )
     p.add_argument(
         "--start", type=_floats, default=None,

@@ -1,0 +1,764 @@
+"""Container design in the chaotic regime: a smoothed objective, its gradient, optax.
+
+A measure `f(p)` of one run (`r_pid`, `bandwidth_ps`, ...) as a function of
+the container parameters `p` (clearance `d0`, ceiling gap `dv` [m]) is rough
+on every scale the designer resolves: the impact sequence, hence the
+dissipation, changes with `p` in many small windows, and past ~1 s the
+dynamics is chaotic. Its pathwise derivative grows with the horizon and says
+nothing about the trend. The design objective here is therefore the
+Gaussian-smoothed measure
+
+    J(theta) = E_eps[ f(exp(theta + sigma eps)) ],   theta = log p,  eps ~ N(0, I),
+
+i.e. the mean over designs within a relative scatter `sigma` (a tolerance a
+designer cares about: 5-10 % of the clearance). Smoothing in log p keeps
+every sampled clearance positive. Its gradient has the exact identity
+`dJ/dtheta = E[f(exp(theta + sigma eps)) eps] / sigma`, estimated without
+any derivative of the simulation by antithetic pairs (the Gaussian-smoothing
+score estimator; `f(+) - f(-)` cancels the mean and the trend's even part):
+
+    g = 1/K sum_k (f(theta + sigma eps_k) - f(theta - sigma eps_k)) eps_k / (2 sigma).
+
+Its variance is bounded by Var f / sigma^2, whatever the horizon (the
+pathwise estimator's grows like the Lyapunov exponential: see
+docs/design.md). `optimize_container` feeds it to an optax optimizer acting
+on unconstrained variables `u`, mapped onto the box `[lo, hi]` by the
+reflection `theta = log lo + L tri((u - log lo) / L)`, `L = log(hi / lo)`,
+`tri` the unit triangle wave (0 at even, 1 at odd integers): the identity
+inside the box, a mirror at its walls. The clearances stay inside the box
+and positive whatever the optimizer does, and granules stay inside the
+container because the container is derived from them. (A sigmoid map was
+tried first and measured worse: its slope vanishes near the walls, so an
+optimizer started near one barely moved: from d0 = 2.5 mm in a [2, 30] mm box,
+Adam reached 3.05 mm in 24 steps while the optimum sat at 14 mm. The
+reflection has slope +-1 everywhere.)
+
+The only module that imports optax.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._batch import run_lanes
+from ._metrics import METRIC_KEYS
+from ._scene import _TABLE3, _TABLE4, paper_scene
+
+PARAM_NAMES = ("d0", "dv")
+# Sampled designs are clipped to [lo exp(-4 sigma), hi exp(4 sigma)]: a
+# Gaussian leaves +-4 sigma with probability 6e-5, so the clip changes the
+# smoothed objective by far less than its Monte Carlo error, and the clipped
+# range is checked to be a valid scene when the study is set up.
+_CLIP = 4.0
+
+
+# --------------------------------------------------------------------------
+# Scene kinds and parameters.
+
+
+def _scene_kind(scene_kind) -> tuple[int, int]:
+    if isinstance(scene_kind, int | np.integer):
+        return int(scene_kind), 1
+    try:
+        n, config = scene_kind
+        return int(n), int(config)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"scene_kind must be n_granules or (n_granules, config), got {scene_kind!r}"
+        ) from None
+
+
+def _paper_value(n: int, name: str) -> float:
+    if n in _TABLE3:
+        return {"d0": _TABLE3[n][2]}[name]
+    return {"d0": _TABLE4[n][2], "dv": _TABLE4[n][3]}[name]
+
+
+def _check_params(n: int, params) -> tuple[str, ...]:
+    if n not in _TABLE3 and n not in _TABLE4:
+        raise ValueError(f"scene_kind: n_granules must be one of 1, 2, 3, 5, 8; got {n!r}")
+    if isinstance(params, str):
+        params = (params,)
+    params = tuple(params)
+    allowed = ("d0",) if n in _TABLE3 else PARAM_NAMES
+    if (
+        not params
+        or len(set(params)) != len(params)
+        or any(p not in allowed for p in params)
+    ):
+        raise ValueError(
+            f"params must be distinct names from {allowed} for {n} granule(s), "
+            f"got {params!r}"
+        )
+    return params
+
+
+@functools.lru_cache(maxsize=16)
+def _scene_builder(n: int, config: int, params: tuple, fixed: tuple):
+    """Jitted map from a (lanes, P) array of designs [m] to stacked scenes."""
+    fixed = dict(fixed)
+
+    def one(p):
+        kw = dict(fixed)
+        kw.update({name: p[i] for i, name in enumerate(params)})
+        return paper_scene(n, config, **kw)
+
+    return jax.jit(jax.vmap(one))
+
+
+class _Problem:
+    """One design problem: scene kind, parameters, objective and run settings."""
+
+    def __init__(self, scene_kind, *, objective, params, F0, sigma, bounds, fixed, run_kw):
+        self.n, self.config = _scene_kind(scene_kind)
+        self.params = _check_params(self.n, params)
+        if isinstance(objective, str):
+            if objective not in METRIC_KEYS:
+                raise ValueError(
+                    f"objective must be one of {METRIC_KEYS}, got {objective!r}"
+                )
+            self.name = objective
+            self.measure = lambda out, key=objective: out[key]
+        elif callable(objective):
+            self.name = getattr(objective, "__name__", "objective")
+            self.measure = objective
+        else:
+            raise ValueError(
+                f"objective must be a metric name or a callable, got {objective!r}"
+            )
+        F0 = float(F0)
+        if not np.isfinite(F0) or F0 <= 0:
+            raise ValueError(f"F0 must be a finite positive force [N], got {F0!r}")
+        self.F0 = F0
+        sigma = float(sigma)
+        if not np.isfinite(sigma) or sigma <= 0 or sigma > 1:
+            raise ValueError(f"sigma must be a relative scatter in (0, 1], got {sigma!r}")
+        self.sigma = sigma
+        fixed = dict(fixed or {})
+        for k, v in fixed.items():
+            if (
+                k not in PARAM_NAMES
+                or k in self.params
+                or (self.n in _TABLE3 and k == "dv")
+            ):
+                raise ValueError(f"fixed: {k!r} is not a fixable parameter here")
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"fixed: {k} must be a positive length [m], got {v!r}")
+        self.fixed = tuple(sorted((k, float(v)) for k, v in fixed.items()))
+        self.bounds = self._bounds(bounds)
+        self.run_kw = dict(run_kw)
+        self.build = _scene_builder(self.n, self.config, self.params, self.fixed)
+        self._check_range()
+
+    def _bounds(self, bounds) -> np.ndarray:
+        if bounds is None:  # default box: the paper's value / 8 ... x 4
+            vals = [_paper_value(self.n, p) for p in self.params]
+            return np.array([[v / 8.0, v * 4.0] for v in vals])
+        if isinstance(bounds, dict):
+            missing = [p for p in self.params if p not in bounds]
+            if missing:
+                raise ValueError(f"bounds: no (lo, hi) for {missing}")
+            bounds = [bounds[p] for p in self.params]
+        b = np.asarray(bounds, dtype=float).reshape(-1, 2)
+        if b.shape[0] != len(self.params):
+            raise ValueError(f"bounds: need one (lo, hi) per parameter, got {bounds!r}")
+        if not np.all(np.isfinite(b)) or np.any(b[:, 0] <= 0) or np.any(b[:, 1] <= b[:, 0]):
+            raise ValueError(
+                f"bounds must be 0 < lo < hi [m] per parameter, got {bounds!r}"
+            )
+        return b
+
+    def _check_range(self) -> None:
+        """Every design the smoothing can sample is a valid scene (ValueError if not)."""
+        lo, hi = self.clip_range()
+        for corner in np.array(np.meshgrid(*zip(lo, hi))).reshape(len(self.params), -1).T:
+            kw = dict(self.fixed)
+            kw.update(dict(zip(self.params, corner.tolist())))
+            try:
+                paper_scene(self.n, self.config, **kw)
+            except ValueError as e:
+                raise ValueError(
+                    f"bounds: the design {kw} (a box corner widened by {_CLIP} sigma) "
+                    f"is not a valid scene: {e}"
+                ) from None
+
+    def clip_range(self):
+        return (
+            self.bounds[:, 0] * np.exp(-_CLIP * self.sigma),
+            self.bounds[:, 1] * np.exp(_CLIP * self.sigma),
+        )
+
+    def run(self, designs, *, chunk: int | None = None, bar=None):
+        """Measure `f` at designs (lanes, P) [m]: values (lanes,), ok (lanes,)."""
+        designs = np.clip(np.atleast_2d(designs), *self.clip_range())
+        n = designs.shape[0]
+        chunk = chunk or n
+        vals, oks = [], []
+        for a in range(0, n, chunk):
+            part = designs[a : a + chunk]
+            scenes = self.build(jnp.asarray(part))
+            out = run_lanes(
+                scenes, np.full(part.shape[0], self.F0), pad_to=chunk, **self.run_kw
+            )
+            vals.append(np.asarray(self.measure(out), dtype=float))
+            oks.append((out["result"] == 0) & np.isfinite(vals[-1]))
+            if bar is not None:
+                bar.update(part.shape[0])
+        return np.concatenate(vals), np.concatenate(oks)
+
+
+def _design_box(designs: np.ndarray) -> np.ndarray:
+    """The smallest box (P, 2) holding designs (G, P) [m]; ValueError if not lengths."""
+    if designs.size == 0 or not np.all(np.isfinite(designs)) or np.any(designs <= 0):
+        raise ValueError(f"designs must be positive lengths [m], got {designs!r}")
+    return np.stack([designs.min(0), designs.max(0) * (1 + 1e-12)], axis=1)
+
+
+def _normals(seed, shape) -> np.ndarray:
+    return np.random.default_rng(np.atleast_1d(seed).tolist()).standard_normal(shape)
+
+
+# --------------------------------------------------------------------------
+# The smoothed objective and its gradient.
+
+
+def smoothed_objective(
+    scene_kind,
+    designs,
+    *,
+    objective: str = "r_pid",
+    params=("d0",),
+    F0: float = 5e3,
+    sigma: float = 0.05,
+    samples: int = 16,
+    seed: int = 0,
+    fixed: dict | None = None,
+    chunk: int | None = None,
+    progress: bool = False,
+    t_end: float = 10.0,
+    tol: float = 1e-9,
+    **run_kw,
+) -> dict:
+    """Monte Carlo estimate of the smoothed objective J at designs (module docstring).
+
+    Every design uses the same `samples` perturbations (common random
+    numbers), drawn as antithetic pairs (eps, -eps), so that differences of J
+    between designs (a grid, a finite difference) carry no noise from the
+    draw of the perturbations themselves.
+
+    Args:
+        scene_kind: `n_granules` or `(n_granules, config)` of `paper_scene`.
+        designs: array (G, P) (or (P,)) of parameter values [m], in the order of `params`.
+        objective: a key of `pidjax.metrics` or a callable mapping the dict of
+            `run_lanes` outputs (arrays over lanes) to one value per lane.
+        params: names of the design parameters, from ("d0", "dv").
+        F0: shock amplitude [N].
+        sigma: relative scatter of the smoothing (std of log p) [-].
+        samples: runs per design (even: antithetic pairs).
+        seed: seed of the perturbations.
+        fixed: values [m] of parameters held fixed (others: the paper's).
+        chunk: lanes per `run_lanes` call (default: all at once).
+        progress: show a progress bar.
+        t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], tolerance, ...).
+
+    Returns:
+        dict: `value` (G,) the estimate of J [unit of the measure], `se` (G,)
+        its standard error (from the pair means), `values` (G, samples) the
+        measure of every run (NaN where a run failed), `eps` (samples, P),
+        `simulations` (G * samples) and `failed` (count).
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import pidjax
+        >>> J = pidjax.smoothed_objective(1, [[4e-4]], objective="r_pid", F0=100.0,
+        ...                               samples=2, t_end=1.0)
+        >>> float(J["value"][0])  # no impact at 100 N: the PID dissipates nothing
+        0.0
+    """
+    if samples < 2 or samples % 2:
+        raise ValueError(f"samples must be an even number >= 2, got {samples!r}")
+    P = len(_check_params(_scene_kind(scene_kind)[0], params))
+    designs = np.asarray(designs, dtype=float).reshape(-1, P)
+    prob = _Problem(
+        scene_kind,
+        objective=objective,
+        params=params,
+        F0=F0,
+        sigma=sigma,
+        bounds=_design_box(designs),
+        fixed=fixed,
+        run_kw=dict(t_end=t_end, tol=tol, **run_kw),
+    )
+    half = _normals(seed, (samples // 2, P))
+    eps = np.concatenate([half, -half])
+    G = designs.shape[0]
+    theta = np.log(designs)[:, None, :] + sigma * eps[None]  # (G, samples, P)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=G * samples, unit="run", desc="smoothed objective")
+    vals, ok = prob.run(np.exp(theta).reshape(-1, P), chunk=chunk, bar=bar)
+    if bar is not None:
+        bar.close()
+    vals = np.where(ok, vals, np.nan).reshape(G, samples)
+    pair = 0.5 * (vals[:, : samples // 2] + vals[:, samples // 2 :])
+    n_ok = np.sum(np.isfinite(pair), axis=1)
+    value = np.nanmean(pair, axis=1)
+    se = np.nanstd(pair, axis=1, ddof=1) / np.sqrt(n_ok) if samples > 2 else np.zeros(G)
+    return {
+        "value": value,
+        "se": se,
+        "values": vals,
+        "eps": eps,
+        "simulations": G * samples,
+        "failed": int(np.sum(~ok)),
+    }
+
+
+def _score_estimate(prob: _Problem, theta: np.ndarray, pairs: int, seed, chunk=None):
+    """Antithetic Gaussian-smoothing estimate of J and dJ/dtheta at theta (P,)."""
+    P = theta.size
+    eps = _normals(seed, (pairs, P))
+    th = np.concatenate([theta + prob.sigma * eps, theta - prob.sigma * eps])
+    vals, ok = prob.run(np.exp(th), chunk=chunk)
+    f_plus, f_minus = vals[:pairs], vals[pairs:]
+    good = ok[:pairs] & ok[pairs:]
+    per_pair = ((f_plus - f_minus) / (2.0 * prob.sigma))[:, None] * eps  # (pairs, P)
+    per_pair, pair_mean = per_pair[good], 0.5 * (f_plus + f_minus)[good]
+    k = max(int(good.sum()), 1)
+
+    def sd(x):
+        if k < 2:
+            return np.full(x.shape[1:], np.nan)
+        return np.std(x, axis=0, ddof=1) / np.sqrt(k)
+
+    return {
+        "value": float(np.mean(pair_mean)) if good.any() else np.nan,
+        "value_se": float(sd(pair_mean[:, None])[0]),
+        "grad": np.mean(per_pair, axis=0) if good.any() else np.full(P, np.nan),
+        "grad_se": sd(per_pair),
+        "per_pair": per_pair,
+        "simulations": 2 * pairs,
+        "failed": int(np.sum(~ok)),
+    }
+
+
+@functools.lru_cache(maxsize=16)
+def _scene_fn(n: int, config: int, fixed: tuple):
+    """One scene builder object per kind, so `measure_grad` compiles once."""
+    fixed = dict(fixed)
+    return lambda **kw: paper_scene(n, config, **fixed, **kw)
+
+
+def _pathwise_estimate(prob: _Problem, theta: np.ndarray, pairs: int, seed):
+    """Ensemble mean of pathwise derivatives df/dtheta at the antithetic designs.
+
+    Uses `pidjax.measure_grad` (forward mode), one run per design: the
+    derivative of the numerical solution through every impact.
+    """
+    from ._gradients import DIFFERENTIABLE_MEASURES, measure_grad
+
+    if prob.name not in DIFFERENTIABLE_MEASURES:
+        raise ValueError(
+            f"objective: the pathwise estimator needs one of {DIFFERENTIABLE_MEASURES}, "
+            f"got {prob.name!r}"
+        )
+    P = theta.size
+    eps = _normals(seed, (pairs, P))
+    th = np.concatenate([theta + prob.sigma * eps, theta - prob.sigma * eps])
+    designs = np.clip(np.exp(th), *prob.clip_range())
+    keep = ("t_end", "tol", "fs", "t0", "max_steps", "entry_fraction", "dtmin")
+    kw = {k: v for k, v in prob.run_kw.items() if k in keep}
+    scene_fn = _scene_fn(prob.n, prob.config, prob.fixed)
+    vals, grads, ok = [], [], []
+    for d in designs:
+        g = measure_grad(
+            scene_fn, dict(zip(prob.params, d.tolist())), F0=prob.F0,
+            measures=[prob.name], **kw,
+        )  # fmt: skip
+        vals.append(float(g.values[prob.name]))
+        # df/dtheta = p df/dp (theta = log p).
+        grads.append(
+            [float(g.grads[prob.name][k]) * d[i] for i, k in enumerate(prob.params)]
+        )
+        ok.append(bool(g.ok) and np.all(np.isfinite(grads[-1])))
+    vals, grads, ok = np.array(vals), np.array(grads), np.array(ok)
+    good = ok[:pairs] & ok[pairs:]
+    pair_grad = (0.5 * (grads[:pairs] + grads[pairs:]))[good]
+    pair_val = (0.5 * (vals[:pairs] + vals[pairs:]))[good]
+    k = int(good.sum())
+
+    def sd(x):
+        return (
+            np.std(x, axis=0, ddof=1) / np.sqrt(k)
+            if k > 1
+            else np.full(x.shape[1:], np.nan)
+        )
+
+    return {
+        "value": float(np.mean(pair_val)) if k else np.nan,
+        "value_se": float(sd(pair_val[:, None])[0]),
+        "grad": np.mean(pair_grad, axis=0) if k else np.full(P, np.nan),
+        "grad_se": sd(pair_grad),
+        "per_pair": pair_grad,
+        "per_sample": grads,
+        "simulations": 2 * pairs,
+        "failed": int(np.sum(~ok)),
+    }
+
+
+def smoothed_gradient(
+    scene_kind,
+    design,
+    *,
+    objective: str = "r_pid",
+    params=("d0",),
+    F0: float = 5e3,
+    sigma: float = 0.05,
+    pairs: int = 8,
+    seed: int = 0,
+    fixed: dict | None = None,
+    estimator: str = "score",
+    t_end: float = 10.0,
+    tol: float = 1e-9,
+    **run_kw,
+) -> dict:
+    """Estimate of the gradient of J from antithetic pairs of designs.
+
+    Two estimators of the same quantity, on the same designs:
+
+    - "score" (default): `(f(+) - f(-)) eps / (2 sigma)` per pair, forward
+      runs only (`run_lanes`); variance bounded by Var f / sigma^2.
+    - "pathwise": the ensemble mean of `df/dtheta` at the same designs, from
+      `pidjax.measure_grad` (forward-mode derivative through every impact);
+      unbiased only while f is differentiable along the paths, its variance
+      grows with the horizon like the Lyapunov exponential.
+
+    Args:
+        scene_kind, objective, params, F0, sigma, seed, fixed, t_end, tol,
+            **run_kw: as `smoothed_objective`.
+        design: parameter values (P,) [m].
+        pairs: antithetic pairs (2 * pairs runs).
+        estimator: "score" or "pathwise".
+
+    Returns:
+        dict: `grad` (P,) the estimate of dJ/d(log p) [unit of the measure]
+        (divide by p for dJ/dp [unit/m]), `grad_se` (P,) its standard
+        error, `per_pair` (pairs, P) the single-pair estimates, `value` and
+        `value_se` (J from the same runs), `simulations`, `failed`.
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import pidjax
+        >>> g = pidjax.smoothed_gradient(1, [4e-4], F0=100.0, pairs=1, t_end=1.0)
+        >>> g["grad"].tolist()  # no impact at 100 N: flat
+        [0.0]
+    """
+    P = len(_check_params(_scene_kind(scene_kind)[0], params))
+    design = np.asarray(design, dtype=float).reshape(P)
+    prob = _Problem(
+        scene_kind,
+        objective=objective,
+        params=params,
+        F0=F0,
+        sigma=sigma,
+        bounds=_design_box(design[None]),
+        fixed=fixed,
+        run_kw=dict(t_end=t_end, tol=tol, **run_kw),
+    )
+    if pairs < 1:
+        raise ValueError(f"pairs must be >= 1, got {pairs!r}")
+    if estimator == "score":
+        return _score_estimate(prob, np.log(design), pairs, seed)
+    if estimator == "pathwise":
+        return _pathwise_estimate(prob, np.log(design), pairs, seed)
+    raise ValueError(f"estimator must be 'score' or 'pathwise', got {estimator!r}")
+
+
+# --------------------------------------------------------------------------
+# The optimizer.
+
+
+def _plain(x):
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+@dataclasses.dataclass
+class DesignHistory:
+    """The record of `optimize_container`: one row per optimizer step.
+
+    Attributes:
+        objective: name of the measure; `maximize`: its sense.
+        params: parameter names; `bounds` (P, 2) their box [m].
+        design: (steps, P) the design evaluated at each step [m].
+        value: (steps,) the estimate of J there (mean of the step's runs)
+            [unit of the measure]; `value_se` its standard error.
+        grad: (steps, P) the estimate of dJ/d(log p) [unit]; `grad_se` its
+            standard error; `grad_norm` (steps,) its Euclidean norm.
+        simulations: (steps,) cumulative number of runs, every ensemble
+            member and antithetic sample counted; `failed` (steps,) the
+            cumulative count of failed runs (left out of the estimates).
+        final: (P,) the design after the last update [m].
+        settings: the study's settings (scene kind, F0, sigma, pairs, run).
+        wall_time_s: wall time of the loop [s].
+    """
+
+    objective: str
+    maximize: bool
+    params: tuple
+    bounds: np.ndarray
+    design: np.ndarray
+    value: np.ndarray
+    value_se: np.ndarray
+    grad: np.ndarray
+    grad_se: np.ndarray
+    grad_norm: np.ndarray
+    simulations: np.ndarray
+    failed: np.ndarray
+    final: np.ndarray
+    settings: dict
+    wall_time_s: float = 0.0
+
+    def averaged(self, last: int) -> np.ndarray:
+        """Geometric mean of the last `last` evaluated designs [m].
+
+        Iterate averaging (Polyak-Ruppert): with noisy gradients the iterates
+        of a constant or slowly decaying step size scatter about the optimum;
+        their mean in log p is a steadier answer than the last one.
+        """
+        last = max(1, min(int(last), len(self.value)))
+        return np.exp(np.mean(np.log(self.design[-last:]), axis=0))
+
+    def to_dict(self) -> dict:
+        """Plain Python values (lists, floats; NaN as None), ready for JSON."""
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def save(self, path) -> Path:
+        """Write the history as JSON (atomically: temporary file, then rename)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path) -> DesignHistory:
+        """Read a history written by `save`."""
+        d = json.loads(Path(path).read_text())
+        kw = {}
+        for f in dataclasses.fields(cls):
+            v = d[f.name]
+            if f.name == "params":
+                v = tuple(v)
+            elif isinstance(v, list):
+                v = np.asarray(v, dtype=float)  # None (NaN in the file) -> nan
+            kw[f.name] = v
+        return cls(**kw)
+
+
+def _tri(x):
+    """Unit triangle wave: x on [0, 1], mirrored at every integer; slope +-1."""
+    return jnp.abs(jnp.mod(x + 1.0, 2.0) - 1.0)
+
+
+def optimize_container(
+    scene_kind,
+    *,
+    objective="r_pid",
+    params=("d0",),
+    F0: float = 5e3,
+    optimizer=None,
+    steps: int = 20,
+    maximize: bool = True,
+    start=None,
+    bounds=None,
+    fixed: dict | None = None,
+    sigma: float = 0.05,
+    pairs: int = 4,
+    seed: int = 0,
+    progress: bool = True,
+    out=None,
+    t_end: float = 10.0,
+    tol: float = 1e-9,
+    **run_kw,
+) -> DesignHistory:
+    """Optimize container parameters for a smoothed measure with an optax optimizer.
+
+    Each step estimates J and its gradient at the current design with
+    `pairs` antithetic pairs of runs (the score estimator of the module
+    docstring; 2 * pairs simulations, fresh perturbations every step) and
+    applies one optimizer update to the unconstrained variables `u`, mapped
+    onto the box by a reflection at its walls (module docstring): every
+    design stays in the box `bounds`, so clearances stay positive and
+    granules inside; inside the box, `u = log p`.
+
+    Compilation: the simulations of every step are one `run_lanes` batch of
+    the same shape, whose compiled runner is cached and traced once
+    (`eqx.debug.assert_max_traces`); the optimizer update is one jitted
+    function, also asserted to be traced once. The loop itself is Python, on
+    purpose: a step costs seconds of simulation against microseconds of
+    dispatch, and the loop can show progress, write the history after every
+    step and spread each step's runs over all devices (`run_lanes`).
+
+    Args:
+        scene_kind: `n_granules` or `(n_granules, config)` of `paper_scene`.
+        objective: a key of `pidjax.metrics` (e.g. "r_pid" [%],
+            "bandwidth_ps" [rad/s]) or a callable of the `run_lanes` outputs.
+        params: names of the design parameters, from ("d0", "dv").
+        F0: shock amplitude [N].
+        optimizer: an `optax.GradientTransformation` acting on `u` (default
+            `optax.adam(0.1)`: steps of about 10 % in the design).
+        steps: optimizer steps.
+        maximize: maximize (default) or minimize J.
+        start: initial design (P,) [m] (default: the paper's values, clipped
+            into the box).
+        bounds: box (P, 2) or {name: (lo, hi)} [m] (default: paper value / 8
+            to paper value x 4).
+        fixed: values [m] of parameters held fixed (others: the paper's).
+        sigma: relative scatter of the smoothing (std of log p) [-].
+        pairs: antithetic pairs per step.
+        seed: seed of the perturbations.
+        progress: show a progress bar.
+        out: write the history here as JSON after every step (None: do not).
+        t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], ...).
+
+    Returns:
+        A `DesignHistory`.
+
+    Raises:
+        ValueError: unknown scene kind, parameter or objective; bad bounds,
+            start, sigma, pairs or steps; a box whose widened corners are not
+            valid scenes.
+
+    Example:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> import pidjax
+        >>> h = pidjax.optimize_container(1, objective="r_pid", F0=100.0, steps=2,
+        ...                               pairs=1, t_end=1.0, progress=False)
+        >>> h.simulations.tolist()  # two runs per step
+        [2.0, 4.0]
+    """
+    import optax
+
+    prob = _Problem(
+        scene_kind,
+        objective=objective,
+        params=params,
+        F0=F0,
+        sigma=sigma,
+        bounds=bounds,
+        fixed=fixed,
+        run_kw=dict(t_end=t_end, tol=tol, **run_kw),
+    )
+    if steps < 1 or pairs < 1:
+        raise ValueError(
+            f"steps and pairs must be >= 1, got steps={steps!r}, pairs={pairs!r}"
+        )
+    P = len(prob.params)
+    if start is None:
+        start = [_paper_value(prob.n, p) for p in prob.params]
+    start = np.asarray(start, dtype=float).reshape(-1)
+    if start.shape != (P,) or not np.all(np.isfinite(start)) or np.any(start <= 0):
+        raise ValueError(f"start must be {P} positive lengths [m], got {start!r}")
+    lo, hi = np.log(prob.bounds[:, 0]), np.log(prob.bounds[:, 1])
+    start = np.clip(np.log(start), lo, hi)
+    optimizer = optax.adam(0.1) if optimizer is None else optimizer
+    sign = -1.0 if maximize else 1.0
+    lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
+
+    def theta_of(u):
+        return lo_j + (hi_j - lo_j) * _tri((u - lo_j) / (hi_j - lo_j))
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def update(u, opt_state, g_theta):
+        # Chain rule through the box map; optax minimizes sign * J.
+        g_u = sign * g_theta * jax.grad(lambda v: jnp.sum(theta_of(v)))(u)
+        updates, opt_state = optimizer.update(g_u, opt_state, u)
+        return optax.apply_updates(u, updates), opt_state
+
+    u = jnp.asarray(start)  # inside the box the map is the identity
+    opt_state = optimizer.init(u)
+    rows = {
+        k: [] for k in ("design", "value", "value_se", "grad", "grad_se", "sims", "fail")
+    }
+    settings = {
+        "scene_kind": [prob.n, prob.config],
+        "F0": prob.F0,
+        "sigma": prob.sigma,
+        "pairs": pairs,
+        "steps": steps,
+        "seed": seed,
+        "fixed": dict(prob.fixed),
+        "optimizer": repr(optimizer)[:200],
+        "run": {k: v for k, v in prob.run_kw.items() if isinstance(v, int | float | str)},
+    }
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, unit="step", desc=f"optimize {prob.name}")
+    t_start = time.perf_counter()
+    sims = fails = 0
+    hist = None
+    for step in range(steps):
+        theta = np.asarray(theta_of(u))
+        est = _score_estimate(prob, theta, pairs, (seed, step))
+        sims += est["simulations"]
+        fails += est["failed"]
+        g = np.nan_to_num(est["grad"])  # a step whose runs all failed does not move
+        u, opt_state = update(u, opt_state, jnp.asarray(g))
+        rows["design"].append(np.exp(theta))
+        rows["value"].append(est["value"])
+        rows["value_se"].append(est["value_se"])
+        rows["grad"].append(est["grad"])
+        rows["grad_se"].append(est["grad_se"])
+        rows["sims"].append(sims)
+        rows["fail"].append(fails)
+        hist = DesignHistory(
+            objective=prob.name,
+            maximize=bool(maximize),
+            params=prob.params,
+            bounds=prob.bounds,
+            design=np.array(rows["design"]),
+            value=np.array(rows["value"]),
+            value_se=np.array(rows["value_se"]),
+            grad=np.array(rows["grad"]),
+            grad_se=np.array(rows["grad_se"]),
+            grad_norm=np.linalg.norm(np.nan_to_num(np.array(rows["grad"])), axis=1),
+            simulations=np.array(rows["sims"], dtype=float),
+            failed=np.array(rows["fail"], dtype=float),
+            final=np.exp(np.asarray(theta_of(u))),
+            settings=settings,
+            wall_time_s=time.perf_counter() - t_start,
+        )
+        if out is not None:
+            hist.save(out)
+        if bar is not None:
+            bar.set_postfix(
+                J=f"{est['value']:.4g}",
+                **{k: f"{v:.4g}" for k, v in zip(prob.params, np.exp(theta))},
+            )
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return hist

@@ -1,0 +1,359 @@
+"""Container design study (SPEC_NOTES §5): 3 granules at F0 = 5 kN, grid vs optimizer.
+
+Maximizes the smoothed eventual PID dissipation r_pid [%] and, separately, the
+smoothed PS bandwidth bandwidth_ps [rad/s] over d0 (dv at the paper's 11.4 mm),
+then over (d0, dv). The objective is `pidjax.smoothed_objective`: the mean of
+the measure over designs log-normally scattered by sigma around the design
+(antithetic pairs, common random numbers across the grid). The brute-force
+grid evaluates it with `samples` runs per point; the optimizer
+(`pidjax.optimize_container`, Adam on the box-mapped variables, score
+gradients from `pairs` antithetic pairs per step) starts from three designs
+and may spend at most 25 % of the grid's runs per start. Every run is
+counted: grid points x samples, optimizer steps x 2 pairs. The optimizer's
+final designs are then re-evaluated with the grid's own estimator (same
+samples, same perturbations), counted separately as verification.
+
+python sweeps/optimize_clearance.py            # full study (~15 min, 2 cores)
+python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
+
+Writes docs/figures/optimize_clearance.png and docs/optimize_clearance.json
+(or --out DIR), and prints a JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import optax  # noqa: E402
+
+import pidjax  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+OBJECTIVES = {"r_pid": "r_pid [%]", "bandwidth_ps": "bandwidth_ps [rad/s]"}
+PAPER = {"d0": 7.0e-3, "dv": 11.4e-3}  # Table 4, 3 granules (pidjax._scene)
+
+FULL = dict(
+    t_end=5.0,  # converged: 5 -> 10 s moves r_pid by < 0.1 points, bandwidth by < 0.3 %
+    tol=1e-6,  # energy residual ~1e-4; J checked against tol 1e-9 (tolerance_check)
+    sigma=0.15,  # gradient SNR grows with sigma; 15 % is a design tolerance
+    box={"d0": (2e-3, 25e-3), "dv": (2e-3, 25e-3)},  # d0 e^(4 sigma) < 2R: a stack
+    grid1=12,
+    samples1=32,
+    grid2=6,
+    samples2=16,
+    steps1=24,
+    pairs1=2,
+    steps2=18,
+    pairs2=4,
+    lr=0.25,
+    average=8,  # the answer: geometric mean of the last 8 iterates
+    verify=32,  # fresh runs per design for the comparison (counted apart)
+    starts1=[[2.5e-3], [7.0e-3], [20e-3]],
+    starts2=[[2.5e-3, 20e-3], [7.0e-3, 11.4e-3], [20e-3, 3e-3]],
+    tol_check=32,
+)
+SMOKE = dict(
+    FULL,
+    t_end=0.5,
+    grid1=3,
+    samples1=4,
+    grid2=2,
+    samples2=4,
+    steps1=2,
+    pairs1=2,
+    steps2=2,
+    pairs2=2,
+    average=1,
+    verify=4,
+    tol_check=0,
+)
+
+
+def _grid(cfg, params):
+    axes = [
+        np.geomspace(*cfg["box"][p], cfg["grid1" if len(params) == 1 else "grid2"])
+        for p in params
+    ]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return axes, np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def study(cfg, params, objectives, run_kw, log):
+    """Grid + optimizer runs for one parameter set; returns a JSON-able record."""
+    one = len(params) == 1
+    samples = cfg["samples1" if one else "samples2"]
+    steps, pairs = (cfg["steps1"], cfg["pairs1"]) if one else (cfg["steps2"], cfg["pairs2"])
+    starts = cfg["starts1" if one else "starts2"]
+    fixed = {} if "dv" in params else {"dv": PAPER["dv"]}
+    chunk = 2 * cfg["pairs2"]
+    axes, designs = _grid(cfg, params)
+    t = time.perf_counter()
+    # One set of grid runs serves both objectives: a run yields every measure.
+    grid = _grid_all(designs, params, objectives, samples, fixed, chunk, cfg, run_kw)
+    grid_time = time.perf_counter() - t
+    n_grid = designs.shape[0] * samples
+    log(f"{params}: grid {designs.shape[0]} points x {samples} runs in {grid_time:.0f} s")
+    rec = {
+        "params": list(params),
+        "fixed": fixed,
+        "axes": [a.tolist() for a in axes],
+        "designs": designs.tolist(),
+        "grid_simulations": n_grid,
+        "grid_wall_s": grid_time,
+        "objectives": {},
+    }
+    for name in objectives:
+        value, se = grid[name]["value"], grid[name]["se"]
+        best = int(np.nanargmax(value))
+        runs = []
+        for k, start in enumerate(starts):
+            t = time.perf_counter()
+            h = pidjax.optimize_container(
+                3, objective=name, params=params, F0=5e3, steps=steps, pairs=pairs,
+                start=start, bounds=[cfg["box"][p] for p in params], fixed=fixed,
+                sigma=cfg["sigma"], seed=7 + k,
+                optimizer=optax.adam(optax.cosine_decay_schedule(cfg["lr"], steps, 0.1)),
+                progress=False, **run_kw,
+            )  # fmt: skip
+            runs.append((h, time.perf_counter() - t))
+        finals = np.array([h.averaged(cfg["average"]) for h, _ in runs])
+        # Verification: fresh runs (an independent seed) at the grid's best design
+        # and at the optimizer's answers, so that neither value carries the
+        # selection bias of a maximum over noisy estimates.
+        check = np.concatenate([designs[best][None], finals])
+        ver = _grid_all(
+            check, params, [name], cfg["verify"], fixed, chunk, cfg, run_kw, seed=2
+        )[name]
+        ref, ref_se = float(ver["value"][0]), float(ver["se"][0])
+        out = {
+            "grid_value": value.tolist(),
+            "grid_se": se.tolist(),
+            "grid_best_design": designs[best].tolist(),
+            "grid_best_value": float(value[best]),
+            "grid_best_se": float(se[best]),
+            "grid_best_verified": ref,
+            "grid_best_verified_se": ref_se,
+            "runs": [],
+        }
+        for (h, wall), fin, v, s in zip(runs, finals, ver["value"][1:], ver["se"][1:]):
+            sims = int(h.simulations[-1])
+            out["runs"].append(
+                {
+                    "start": h.design[0].tolist(),
+                    "final": fin.tolist(),
+                    "final_value": float(v),
+                    "final_se": float(s),
+                    "ratio_to_grid_best": float(v / ref),
+                    "ratio_se": float(np.hypot(s / ref, v * ref_se / ref**2)),
+                    "within_2pct": bool(v >= 0.98 * ref),
+                    "ratio_to_grid_max_raw": float(v / value[best]),
+                    "simulations": sims,
+                    "fraction_of_grid": sims / n_grid,
+                    "verification_simulations": cfg["verify"],
+                    "failed": int(h.failed[-1]),
+                    "wall_s": wall,
+                    "history": h.to_dict(),
+                }
+            )
+            log(
+                f"  {name}: start {np.round(h.design[0] * 1e3, 2).tolist()} mm -> "
+                f"{np.round(fin * 1e3, 2).tolist()} mm, J = {v:.3f} +- {s:.3f} "
+                f"(grid best {value[best]:.3f} +- {se[best]:.3f}, verified "
+                f"{ref:.3f} +- {ref_se:.3f}, at "
+                f"{np.round(designs[best] * 1e3, 2).tolist()} mm), {sims} runs "
+                f"= {100 * sims / n_grid:.0f} % of the grid, {wall:.0f} s"
+            )
+        rec["objectives"][name] = out
+    return rec
+
+
+def _grid_all(designs, params, names, samples, fixed, chunk, cfg, run_kw, seed=1):
+    """`smoothed_objective` for several measures from one set of runs."""
+    store = {}
+
+    def all_measures(out):
+        store.setdefault("outs", []).append({k: out[k] for k in names})
+        return out[names[0]]
+
+    J = pidjax.smoothed_objective(
+        3, designs, objective=all_measures, params=params, F0=5e3, sigma=cfg["sigma"],
+        samples=samples, seed=seed, fixed=fixed, chunk=chunk, **run_kw,
+    )  # fmt: skip
+    G = designs.shape[0]
+    res = {}
+    for k in names:
+        vals = np.concatenate([o[k] for o in store["outs"]]).reshape(G, samples)
+        vals = np.where(np.isfinite(J["values"]), vals, np.nan)
+        pair = 0.5 * (vals[:, : samples // 2] + vals[:, samples // 2 :])
+        res[k] = {
+            "value": np.nanmean(pair, axis=1),
+            "se": np.nanstd(pair, axis=1, ddof=1) / np.sqrt(np.sum(np.isfinite(pair), 1)),
+        }
+    return res
+
+
+def tolerance_check(cfg, run_kw, log):
+    """The smoothed objective at the paper's design with tol 1e-7 and 1e-9."""
+    res = {}
+    for tol in (run_kw["tol"], 1e-9):
+        J = _grid_all(
+            np.array([[PAPER["d0"], PAPER["dv"]]]), ("d0", "dv"), list(OBJECTIVES),
+            cfg["tol_check"], {}, 2 * cfg["pairs2"], cfg, {**run_kw, "tol": tol},
+        )  # fmt: skip
+        res[f"{tol:g}"] = {
+            k: [float(v["value"][0]), float(v["se"][0])] for k, v in J.items()
+        }
+        log(
+            f"tol {tol:g}: "
+            + ", ".join(f"{k} {v[0]:.3f} +- {v[1]:.3f}" for k, v in res[f"{tol:g}"].items())
+        )
+    return res
+
+
+def _mm_ticks(axis):
+    """Plain millimetre labels on a log axis."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
+
+    axis.set_major_locator(FixedLocator([2, 3, 5, 7, 10, 15, 20, 30]))
+    axis.set_major_formatter(ScalarFormatter())
+    axis.set_minor_formatter(NullFormatter())
+
+
+def figure(records, path):
+    fig, axes = plt.subplots(2, 2, figsize=(11, 9), constrained_layout=True)
+    colors = ["C1", "C2", "C3"]
+    for col, name in enumerate(OBJECTIVES):
+        for row, rec in enumerate(records):
+            ax = axes[row, col]
+            o = rec["objectives"][name]
+            val, se = np.array(o["grid_value"]), np.array(o["grid_se"])
+            if len(rec["params"]) == 1:
+                x = np.array(rec["axes"][0]) * 1e3
+                ax.fill_between(
+                    x, val - 2 * se, val + 2 * se, color="0.85", label="grid +-2 SE"
+                )
+                ax.plot(x, val, "k.-", label="grid J")
+                for k, run in enumerate(o["runs"]):
+                    h = run["history"]
+                    d = np.array(h["design"])[:, 0] * 1e3
+                    ax.plot(d, h["value"], "o-", ms=3, lw=0.8, color=colors[k],
+                            label=f"Adam from {d[0]:.1f} mm")  # fmt: skip
+                    ax.plot(run["final"][0] * 1e3, run["final_value"], "*", ms=12,
+                            color=colors[k], mec="k")  # fmt: skip
+                ax.axvline(
+                    PAPER["d0"] * 1e3, color="0.5", ls="--", lw=0.8, label="paper d0"
+                )
+                ax.set_xscale("log")
+                _mm_ticks(ax.xaxis)
+                ax.set_xlabel("d0 [mm] (dv = 11.4 mm)")
+                ax.set_ylabel(f"smoothed {OBJECTIVES[name]}")
+                ax.legend(fontsize=7)
+            else:
+                x, y = (np.array(a) * 1e3 for a in rec["axes"])
+                Z = val.reshape(len(x), len(y)).T
+                cs = ax.contourf(x, y, Z, levels=14, cmap="viridis")
+                fig.colorbar(cs, ax=ax, label=f"smoothed {OBJECTIVES[name]}")
+                for k, run in enumerate(o["runs"]):
+                    d = np.array(run["history"]["design"]) * 1e3
+                    ax.plot(d[:, 0], d[:, 1], "o-", ms=3, lw=1, color=colors[k], mec="w")
+                    ax.plot(
+                        *(np.array(run["final"]) * 1e3),
+                        "*",
+                        ms=13,
+                        color=colors[k],
+                        mec="k",
+                    )
+                bd = np.array(o["grid_best_design"]) * 1e3
+                ax.plot(*bd, "wX", ms=10, mec="k", label="grid best")
+                ax.plot(
+                    PAPER["d0"] * 1e3, PAPER["dv"] * 1e3, "ws", ms=8, mec="k", label="paper"
+                )
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+                _mm_ticks(ax.xaxis)
+                _mm_ticks(ax.yaxis)
+                ax.set_xlabel("d0 [mm]")
+                ax.set_ylabel("dv [mm]")
+                ax.legend(fontsize=7, loc="upper right")
+            n_opt = o["runs"][0]["simulations"]
+            ax.set_title(
+                f"{name}: grid {rec['grid_simulations']} runs, "
+                f"optimizer {n_opt} runs/start",
+                fontsize=9,
+            )
+    fig.suptitle("3 granules, F0 = 5 kN: smoothed objective (grid) and Adam paths")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny, fast version (tests)")
+    ap.add_argument("--out", default=None, help="output directory (default docs/)")
+    args = ap.parse_args(argv)
+    cfg = SMOKE if args.smoke else FULL
+    out = Path(args.out) if args.out else ROOT / "docs"
+    fig_path = (out if args.out else out / "figures") / "optimize_clearance.png"
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    run_kw = {"t_end": cfg["t_end"], "tol": cfg["tol"]}
+    t = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    records = []
+    for params in (("d0",), ("d0", "dv")):
+        records.append(study(cfg, params, list(OBJECTIVES), run_kw, log))
+        partial = {"settings": cfg, "studies": records}
+        (out / "optimize_clearance.partial.json").write_text(json.dumps(partial, indent=1))
+    checks = tolerance_check(cfg, run_kw, log) if cfg["tol_check"] else {}
+    figure(records, fig_path)
+    result = {
+        "settings": {k: v for k, v in cfg.items()},
+        "studies": records,
+        "tolerance_check": checks,
+        "wall_s": time.perf_counter() - t,
+        "paper_design": PAPER,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "optimize_clearance.json").write_text(json.dumps(result, indent=1))
+    summary = {
+        "figure": str(fig_path),
+        "wall_s": round(result["wall_s"], 1),
+        "grid_simulations": [r["grid_simulations"] for r in records],
+        "all_within_2pct": all(
+            run["within_2pct"]
+            for r in records
+            for o in r["objectives"].values()
+            for run in o["runs"]
+        ),  # fmt: skip
+        "max_fraction_of_grid": max(
+            run["fraction_of_grid"]
+            for r in records
+            for o in r["objectives"].values()
+            for run in o["runs"]
+        ),  # fmt: skip
+        "failed_runs": sum(
+            run["failed"]
+            for r in records
+            for o in r["objectives"].values()
+            for run in o["runs"]
+        ),
+    }
+    print(json.dumps(summary))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,239 @@
+"""The smoothed design objective, its gradient estimators and the optimizer (issue 7).
+
+Closed forms first (the estimators and the optimizer on analytic objectives,
+by replacing the simulation), then the real simulator: a no-impact case with
+a closed-form answer, the score estimator against a finite difference of the
+smoothed objective at a chaotic setting, one compilation per optimizer loop,
+the CLI and the design-study script.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import pidjax
+from pidjax import _batch, _optimize
+from pidjax.cli import main as cli_main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _analytic(monkeypatch, f):
+    """Replace the simulations by f(log p) (vectorised over lanes)."""
+
+    def run(self, designs, *, chunk=None, bar=None):
+        designs = np.clip(np.atleast_2d(designs), *self.clip_range())
+        vals = f(np.log(designs))
+        return vals, np.ones(vals.shape, bool)
+
+    monkeypatch.setattr(_optimize._Problem, "run", run)
+
+
+# --------------------------------------------------------------------------
+# Closed forms.
+
+
+def test_reflection_map_is_identity_inside_and_mirrors_outside():
+    x = jnp.array([-0.25, 0.0, 0.3, 0.999, 1.25, 2.5, 3.75])
+    np.testing.assert_allclose(_optimize._tri(x), [0.25, 0.0, 0.3, 0.999, 0.75, 0.5, 0.25])
+
+
+def test_score_estimator_unbiased_for_a_quadratic(monkeypatch):
+    # f = a theta^2 + b theta: J = a (theta^2 + sigma^2) + b theta,
+    # dJ/dtheta = 2 a theta + b.
+    a, b, sigma = 3.0, -2.0, 0.1
+    _analytic(monkeypatch, lambda th: a * th[:, 0] ** 2 + b * th[:, 0])
+    theta = np.log(4e-4)
+    g = pidjax.smoothed_gradient(1, [4e-4], sigma=sigma, pairs=4000, seed=1)
+    exact = 2 * a * theta + b
+    assert abs(g["grad"][0] - exact) < 4 * g["grad_se"][0]
+    # Antithetic pairs cancel the even part exactly: each pair gives (2 a theta + b) eps^2,
+    # so the per-pair std is |2 a theta + b| sqrt(2) (chi-square with one degree).
+    assert np.std(g["per_pair"][:, 0]) == pytest.approx(abs(exact) * np.sqrt(2), rel=0.08)
+    J = pidjax.smoothed_objective(1, [[4e-4]], sigma=sigma, samples=4000, seed=2)
+    assert abs(J["value"][0] - (a * (theta**2 + sigma**2) + b * theta)) < 4 * J["se"][0]
+
+
+def test_score_estimator_sees_the_trend_through_fast_oscillation(monkeypatch):
+    # f = theta + A sin(theta / c), c << sigma: the smoothed slope is 1 + A/c cos(theta/c)
+    # exp(-sigma^2 / 2c^2) = 1 to 1e-500, while the pathwise slope swings by +-A/c = +-10.
+    A, c, sigma = 0.01, 1e-3, 0.05
+    _analytic(monkeypatch, lambda th: th[:, 0] + A * np.sin(th[:, 0] / c))
+    g = pidjax.smoothed_gradient(1, [4e-4], sigma=sigma, pairs=2000, seed=3)
+    assert abs(g["grad"][0] - 1.0) < 4 * g["grad_se"][0]
+    assert g["grad_se"][0] < 0.05  # bounded by std(f) / sigma / sqrt(pairs)
+
+
+def test_optimizer_reaches_an_interior_optimum(monkeypatch):
+    target = np.log(1.2e-3)
+    _analytic(monkeypatch, lambda th: -((th[:, 0] - target) ** 2))
+    h = pidjax.optimize_container(
+        1, objective="r_pid", steps=60, pairs=2, start=[2e-4], bounds=[(1e-4, 3e-3)],
+        optimizer=optax.adam(optax.cosine_decay_schedule(0.2, 60, 0.05)), progress=False,
+    )  # fmt: skip
+    assert np.log(h.final[0]) == pytest.approx(target, abs=0.05)
+    assert h.simulations.tolist() == [4.0 * (k + 1) for k in range(60)]
+    # The slope flattens at the optimum.
+    assert np.mean(h.grad_norm[:5]) > 5 * np.mean(h.grad_norm[-5:])
+
+
+def test_optimizer_stays_in_the_box(monkeypatch):
+    # The unconstrained maximum (d0 = 1 m) lies far outside the box.
+    _analytic(monkeypatch, lambda th: -((th[:, 0] - 0.0) ** 2))
+    lo, hi = 1e-4, 1e-3
+    h = pidjax.optimize_container(
+        1, steps=40, pairs=1, start=[2e-4], bounds=[(lo, hi)], optimizer=optax.adam(0.1),
+        progress=False,
+    )  # fmt: skip
+    assert np.all(h.design >= lo * (1 - 1e-12)) and np.all(h.design <= hi * (1 + 1e-12))
+    assert h.averaged(10)[0] == pytest.approx(hi, rel=0.2)  # it sits at the upper wall
+
+
+def test_minimize_and_two_parameters(monkeypatch):
+    t0, t1 = np.log(5e-3), np.log(8e-3)
+    _analytic(monkeypatch, lambda th: (th[:, 0] - t0) ** 2 + 2 * (th[:, 1] - t1) ** 2)
+    h = pidjax.optimize_container(
+        3, params=("d0", "dv"), maximize=False, steps=60, pairs=2,
+        optimizer=optax.adam(optax.cosine_decay_schedule(0.2, 60, 0.05)), progress=False,
+    )  # fmt: skip
+    np.testing.assert_allclose(np.log(h.averaged(5)), [t0, t1], atol=0.06)
+    assert h.design.shape == (60, 2) and h.grad.shape == (60, 2)
+
+
+def test_history_round_trip(monkeypatch, tmp_path):
+    _analytic(monkeypatch, lambda th: th[:, 0])
+    path = tmp_path / "h.json"
+    h = pidjax.optimize_container(1, steps=3, pairs=1, progress=False, out=path)
+    back = pidjax.DesignHistory.load(path)
+    np.testing.assert_array_equal(back.design, h.design)
+    np.testing.assert_array_equal(back.grad_se, h.grad_se)  # NaN (one pair) survives
+    assert back.params == ("d0",) and back.objective == "r_pid"
+    json.loads(path.read_text())  # strict JSON: no NaN literals
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(objective="nope"), "objective"),
+        (dict(params=("dv",)), "params"),
+        (dict(sigma=0.0), "sigma"),
+        (dict(bounds=[(2e-3, 1e-3)]), "bounds"),
+        (dict(steps=0), "steps"),
+        (dict(start=[-1.0]), "start"),
+        (dict(fixed={"dv": 1e-3}), "fixed"),
+    ],
+)
+def test_bad_input(kw, match):
+    with pytest.raises(ValueError, match=match):
+        pidjax.optimize_container(1, progress=False, **kw)
+
+
+def test_box_whose_smoothing_leaves_valid_stacks_is_refused():
+    # d0 up to 2R = 46 mm keeps the top granule in the groove; 40 mm e^(4 x 0.1) does not.
+    with pytest.raises(ValueError, match="not a valid scene"):
+        pidjax.optimize_container(3, bounds=[(2e-3, 40e-3)], sigma=0.1, progress=False)
+    with pytest.raises(ValueError, match="scene_kind"):
+        pidjax.optimize_container((4, 1), progress=False)
+
+
+# --------------------------------------------------------------------------
+# The real simulator.
+
+
+def test_no_impact_smoothed_bandwidth_is_the_linear_one():
+    # At 100 N the PS amplitude (0.05 mm) stays below d0 for every sampled clearance:
+    # r_pid = 0 and bandwidth_ps = C / m_ps of the 18.8-kg PS (SPEC_NOTES §4).
+    kw = dict(params=("d0",), F0=100.0, sigma=0.05, t_end=10.0)
+    J = pidjax.smoothed_objective(1, [[4e-4]], objective="bandwidth_ps", samples=2, **kw)
+    assert J["value"][0] == pytest.approx(25.30 / 18.8, rel=1e-3)
+    g = pidjax.smoothed_gradient(1, [4e-4], objective="r_pid", pairs=1, **kw)
+    assert g["value"] == 0.0 and g["grad"][0] == 0.0
+
+
+def _fd_of_J(kind, design, name, sigma, h, samples, **kw):
+    pts = np.exp(np.log(design) + np.array([[h], [-h]]))
+    J = pidjax.smoothed_objective(kind, pts, objective=name, sigma=sigma, samples=samples,
+                                  seed=11, **kw)  # fmt: skip
+    d = (J["values"][0] - J["values"][1]) / (2 * h)  # same perturbations on both sides
+    pair = 0.5 * (d[: samples // 2] + d[samples // 2 :])
+    return pair.mean(), pair.std(ddof=1) / np.sqrt(pair.size)
+
+
+def test_score_gradient_matches_fd_of_smoothed_objective_chaotic_1_granule():
+    # 1 granule, Config 1, 5 kN, 10 s: chaotic (a 1e-10 change grows to 1e-2 by 1.5 s).
+    kw = dict(F0=5e3, t_end=10.0)
+    g = pidjax.smoothed_gradient(1, [4e-4], objective="r_pid", sigma=0.05, pairs=32, seed=5,
+                                 **kw)  # fmt: skip
+    fd, fd_se = _fd_of_J(1, [4e-4], "r_pid", 0.05, 0.05, 32, **kw)  # the same batch shape
+    z = (g["grad"][0] - fd) / np.hypot(g["grad_se"][0], fd_se)
+    assert abs(z) < 3, (g["grad"], g["grad_se"], fd, fd_se)
+
+
+@pytest.mark.slow
+def test_score_gradient_matches_fd_of_smoothed_objective_chaotic_3_granules():
+    kw = dict(F0=5e3, t_end=5.0, tol=1e-6)
+    for name in ("r_pid", "bandwidth_ps"):
+        g = pidjax.smoothed_gradient(3, [7e-3], objective=name, sigma=0.1, pairs=24, seed=5,
+                                     **kw)  # fmt: skip
+        fd, fd_se = _fd_of_J(3, [7e-3], name, 0.1, 0.1, 48, **kw)
+        z = (g["grad"][0] - fd) / np.hypot(g["grad_se"][0], fd_se)
+        assert abs(z) < 3, (name, g["grad"], g["grad_se"], fd, fd_se)
+
+
+def test_optimizer_loop_compiles_once():
+    kw = dict(F0=5e3, t_end=0.2, pairs=2, progress=False, sigma=0.05)
+    pidjax.optimize_container(1, steps=1, **kw)  # compiles the batch shape
+    before = _batch._runner.cache_info().misses
+    h = pidjax.optimize_container(1, steps=3, **kw)  # the update asserts one trace
+    assert _batch._runner.cache_info().misses == before
+    assert h.failed[-1] == 0 and h.simulations[-1] == 12
+    assert np.all(np.isfinite(h.value)) and np.all(h.value > 0)
+
+
+def test_cli_optimize(tmp_path, capsys):
+    out, png = tmp_path / "h.json", tmp_path / "h.png"
+    rc = cli_main(
+        ["optimize", "--granules", "1", "--F0", "100", "--steps", "2", "--pairs", "2",
+         "--t-end", "0.2", "--json", "--out", str(out), "--plot", str(png)]
+    )  # fmt: skip
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["simulations"] == 8 and res["failed"] == 0 and res["params"] == ["d0"]
+    assert pidjax.DesignHistory.load(out).design.shape == (2, 1)
+    assert png.stat().st_size > 10_000
+    assert cli_main(["optimize", "--granules", "1", "--params", "dv"]) == 2
+    assert "params" in capsys.readouterr().err
+
+
+def test_design_study_script_smoke(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "sweeps" / "optimize_clearance.py"), "--smoke",
+         "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    assert summary["failed_runs"] == 0
+    rec = json.loads((tmp_path / "optimize_clearance.json").read_text())
+    for study in rec["studies"]:
+        for o in study["objectives"].values():
+            for run in o["runs"]:  # runs counted: steps x 2 pairs
+                assert run["simulations"] == len(run["history"]["value"]) * 2 * 2
+    assert (tmp_path / "optimize_clearance.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_gradient_variance_script_smoke(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "sweeps" / "gradient_variance.py"), "--smoke",
+         "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (tmp_path / "gradient_variance.png").stat().st_size > 10_000
