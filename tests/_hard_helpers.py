@@ -632,7 +632,7 @@ def _cases():
         ("4. touching pair approaching at 1 m/s at t = 0, 1D, 2 ms",
          functools.partial(pidjax.custom_scene, [0.3, 0.3 + 2 * R2], R2, 0.6, 1.0,
                            velocities=[0.5, -0.5]),
-         dict(F0=10.0, t_end=2e-3), "no onset counted")
+         dict(F0=10.0, t_end=2e-3), "closed at t = 0: an impact at t = 0")
     )  # fmt: skip
     for d0 in (1e-9, 1e-6):
         out.append(

@@ -468,9 +468,16 @@ def test_stiffness_range_stack(E):
 def test_elastic_contacts_dissipate_nothing(n, c):
     # alpha_n = 0: the PID dissipates nothing (W_vis exactly 0) and the 1D
     # energy E_PS + E_PID + W_PS equals E_in. Loose bound: measured residual
-    # 1.5e-7 at tol 1e-9 (1 granule, 39 impacts; 4 tol per impact), 150x the
-    # paper law's 9.9e-10 in the same run; 1.1e-9 at tol 1e-11. 2 granules
-    # c2: 1.6e-8 and 1.1e-10.
+    # 1.0e-7 at tol 1e-9 (1 granule, 39 impacts; 2.6 tol per impact), 150x the
+    # paper law's 6.5e-10 in the same run; 1.1e-9 at tol 1e-11. 2 granules
+    # c2: 1.6e-8 and 1.1e-10. Why (measured, docs/hard_cases.md): the steps
+    # that cross an onset or an exit. Their length is learned from the error
+    # estimate, which the damping term's delta^(1/4) kink dominates in the
+    # paper law; without it the milder delta^(3/2) kink lets them grow, and
+    # their energy error is larger than the estimate says. Capping the learned
+    # entry / exit fractions at 0.002 gives 7.5e-9 (+3.6 % steps), but 3.0e-9
+    # (from 6.5e-10) for the paper law; the W_vis channel of the error norm
+    # plays no part (removing it: 6.5e-10 -> 8.7e-10).
     scene = pidjax.paper_scene(n, c, alpha_n=0.0)
     for tol, bound in ((1e-9, 5e-7), (1e-11, 1e-8)):
         sol, _ = run(scene, F0=5e3, t_end=0.2, tol=tol)

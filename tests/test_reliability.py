@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -566,18 +567,37 @@ def test_grad_at_a_bad_clearance_is_not_silent():
     f = jax.jit(jax.value_and_grad(loss, has_aux=True))
     (value, ok), g = f(jnp.asarray(0.4e-3))
     assert bool(ok) and np.isfinite(float(g))
-    # The run-time checks do not get in the way of forward mode either: jvp
-    # gives the same derivative as reverse mode.
-    _, t = jax.jit(lambda d0: jax.jvp(lambda x: loss(x)[0], (d0,), (1.0,)))(
-        jnp.asarray(0.4e-3)
-    )
-    assert float(t) == pytest.approx(float(g), rel=1e-6)
     try:
         (value, ok), g = f(jnp.asarray(-1e-4))
     except Exception as exc:
         assert re.search("d0|overlap|outside|layout", str(exc)), str(exc)
         return
     assert not bool(ok)
+
+
+def test_run_time_check_is_transparent_to_forward_mode():
+    # `simulate` itself has no forward mode (diffrax's default adjoint is a
+    # custom_vjp, before these checks too); forward-mode users (the
+    # pidjax._gradients solves) see the check as _solve applies it: the
+    # tangent passes through unchanged, d(x_0)/d(d0) = 1 for Config 1.
+    from pidjax._integrate import _INPUT_MESSAGES, _input_flags
+
+    def checked(d0):
+        scene = pidjax.paper_scene(1, 1, d0=d0)
+        flags = _input_flags(scene, 5e3, 1e-3, 1e-9, 0.05, 1e-14)
+        return eqx.branched_error_if(
+            scene.positions, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES
+        )
+
+    x, t = jax.jit(lambda d0: jax.jvp(checked, (d0,), (jnp.ones_like(d0),)))(
+        jnp.asarray(0.4e-3)
+    )
+    assert float(x[0]) == pytest.approx(R1 + 0.4e-3, rel=1e-15)
+    assert float(t[0]) == 1.0
+    with pytest.raises(Exception, match=r"traced layout"):
+        jax.jit(lambda d0: jax.jvp(checked, (d0,), (jnp.ones_like(d0),)))(
+            jnp.asarray(-1e-4)
+        )
 
 
 # --------------------------------------------------------------------------
