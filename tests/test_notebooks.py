@@ -23,8 +23,14 @@ HAVE_NBCLIENT = all(
 
 def test_notebooks_are_there():
     names = [p.stem for p in NOTEBOOKS]
-    for want in ("01_quick_start", "02_topologies", "03_sweeps", "04_energy_ledger"):
-        assert want in names
+    wants = [
+        "01_quick_start",
+        "02_topologies",
+        "03_sweeps",
+        "04_energy_ledger",
+        "05_design",
+    ]
+    assert names == wants
     for path in NOTEBOOKS:  # percent scripts: cells, and no outputs to commit
         text = path.read_text()
         assert "# %%" in text and "import pidjax" in text
@@ -72,3 +78,5 @@ def test_notebook_runs(path, tmp_path):
         assert "data:image/gif;base64," in text  # the animation shows inline
     if path.stem == "01_quick_start":
         assert "failed ensemble members: 0" in text
+    if path.stem == "05_design":
+        assert "failed simulations: 0" in text
