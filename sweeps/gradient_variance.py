@@ -251,14 +251,24 @@ def figure(rows, path):
     ax.plot(T, fd, "k-")
     ax.errorbar(T * 0.97, get("score"), 2 * get("score_se"), fmt="o", ms=4, capsize=2,
                 label="score (antithetic)")  # fmt: skip
-    ax.errorbar(T * 1.03, get("pathwise"), 2 * get("pathwise_se"), fmt="s", ms=4,
-                capsize=2, color="C3", label="pathwise (ensemble mean)")  # fmt: skip
+    pw, pw_se = get("pathwise"), get("pathwise_se")
+    lo, hi = 2.5 * min(fd.min(), get("score").min(), -0.5), 1.5
+    on = (pw - 2 * pw_se > lo) & (pw + 2 * pw_se < hi)
+    ax.errorbar(T[on] * 1.03, pw[on], 2 * pw_se[on], fmt="s", ms=4, capsize=2,
+                color="C3", label="pathwise (ensemble mean)")  # fmt: skip
+    for t_off, v in zip(T[~on], pw[~on]):  # off scale: the value, printed at the edge
+        y = hi if v > 0 else lo
+        ax.plot(t_off * 1.03, y, "^" if v > 0 else "v", color="C3", ms=7)
+        ax.annotate(
+            f"pathwise {v:.1e}", (t_off, y), xytext=(-4, -12 if v > 0 else 6),
+            textcoords="offset points", fontsize=7, color="C3", ha="right",
+        )  # fmt: skip
+    ax.set_ylim(lo, hi)
     ax.set_xscale("log")
-    ax.set_yscale("symlog", linthresh=1.0)
     ax.set_xlabel("horizon T [s]")
     ax.set_ylabel("dJ/d log d0 [%]")
     ax.set_title("estimates of the smoothed slope (+-2 SE)", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     for ax, x, xl in ((axes[1], T, "horizon T [s]"), (axes[2], imp, "impacts (mean)")):
         ax.loglog(x, get("score_pair_std"), "o-", label="score")
         ax.loglog(x, get("pathwise_pair_std"), "s-", color="C3", label="pathwise")
@@ -280,12 +290,16 @@ def figure(rows, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="tiny, fast version (tests)")
+    ap.add_argument("--replot", default=None, help="only redraw the figure from this JSON")
     ap.add_argument("--out", default=None, help="output directory (default docs/)")
     args = ap.parse_args(argv)
     cfg = SMOKE if args.smoke else FULL
     out = Path(args.out) if args.out else ROOT / "docs"
     fig_path = (out if args.out else out / "figures") / "gradient_variance.png"
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    if args.replot:
+        figure(json.loads(Path(args.replot).read_text())["horizons"], fig_path)
+        return None
     t = time.perf_counter()
     rows = horizon_study(cfg, log)
     figure(rows, fig_path)

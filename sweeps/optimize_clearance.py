@@ -58,7 +58,7 @@ FULL = dict(
     pairs1=2,
     steps2=18,
     pairs2=4,
-    lr=0.25,
+    lr=0.25,  # docs/design.md also reports lr = 0.5 (docs/optimize_clearance_lr0.5.json)
     average=8,  # the answer: geometric mean of the last 8 iterates
     verify=32,  # fresh runs per design for the comparison (counted apart)
     starts1=[[2.5e-3], [7.0e-3], [20e-3]],
