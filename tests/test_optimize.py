@@ -186,6 +186,21 @@ def test_score_gradient_matches_fd_of_smoothed_objective_chaotic_3_granules():
         assert abs(z) < 3, (name, g["grad"], g["grad_se"], fd, fd_se)
 
 
+@pytest.mark.slow
+def test_pathwise_estimator_on_the_same_designs_where_f_is_smooth():
+    # 20 ms, ~4 impacts: f is smooth over the smoothing window, so the pathwise
+    # ensemble and the score estimator agree with the FD of J (docs/design.md).
+    kw = dict(F0=5e3, t_end=0.02, sigma=0.05, pairs=8, seed=3)
+    pw = pidjax.smoothed_gradient(1, [4e-4], estimator="pathwise", **kw)
+    sc = pidjax.smoothed_gradient(1, [4e-4], **kw)
+    assert pw["value"] == pytest.approx(sc["value"], rel=1e-4)  # same designs
+    fd, fd_se = _fd_of_J(1, [4e-4], "r_pid", 0.05, 0.05, 16, F0=5e3, t_end=0.02)
+    for g in (pw, sc):
+        assert abs(g["grad"][0] - fd) < 3 * np.hypot(g["grad_se"][0], fd_se)
+    with pytest.raises(ValueError, match="estimator"):
+        pidjax.smoothed_gradient(1, [4e-4], estimator="nope", **kw)
+
+
 def test_optimizer_loop_compiles_once():
     kw = dict(F0=5e3, t_end=0.2, pairs=2, progress=False, sigma=0.05)
     pidjax.optimize_container(1, steps=1, **kw)  # compiles the batch shape
