@@ -22,10 +22,13 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
    predicted event time, and entry and exit steps are kept to 1e-4 of the
    Hertz time: then 1e-4 against central differences.
 
-In 2D the friction force keeps the full Eq. 2 normal force (its Jacobian
-still carries `mu tanh(k_s slip) delta^(-3/4)`), and resting or chattering
-contacts (overlaps below the controller's floor, left to error control)
-open inside steps: there the derivative is not reliable (docs/gradients.md).
+Verified (tests/test_gradients.py, 1e-4 against central differences): 1
+granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
+top granule reaches the ceiling. Not yet: in 2D the friction force keeps
+the full Eq. 2 normal force (its Jacobian still carries `mu tanh(k_s slip)
+delta^(-3/4)`), and resting touches (overlaps below the controller's floor,
+left to error control) open inside steps; with ceiling contacts (dv = 1 mm,
+12 impacts) the derivatives were off by 0.3-2 % (docs/gradients.md).
 
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
@@ -778,6 +781,7 @@ def measure_grad(
     envelope = kw.pop("envelope", "energy")
     dtype = jnp.result_type(float)
     params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
+    F0 = None if F0 is None else jnp.asarray(F0, dtype)  # traced: no recompile per F0
     f = _MeasureFn(
         scene_fn,
         F0,

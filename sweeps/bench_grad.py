@@ -29,7 +29,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import pidjax  # noqa: E402
@@ -50,28 +49,31 @@ CASES = {
 }
 
 
-def _mem(jitted, *args):
-    ma = jitted.lower(*args).compile().memory_analysis()
-    if ma is None:
-        return float("nan")
-    return (
-        ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
-    ) / 2**20
+def _compile(fn, *args):
+    """(compiled, compile seconds, MiB of arguments + outputs + temporaries)."""
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    ma = compiled.memory_analysis()
+    mib = float("nan")
+    if ma is not None:
+        mib = (
+            ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
+        ) / 2**20
+    return compiled, compile_s, mib
 
 
 def _time(fn, reps):
-    t = time.perf_counter()
-    jax.block_until_ready(fn())
-    compile_s = time.perf_counter() - t
+    jax.block_until_ready(fn())  # warm-up
     runs = []
     for _ in range(reps):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         runs.append(time.perf_counter() - t)
-    return compile_s, statistics.median(runs)
+    return statistics.median(runs)
 
 
-def bench_case(name, t_end, reps, F0=5e3, tol=1e-9):
+def bench_case(name, t_end, reps, F0=5e3, tol=1e-9, smoke=False):
     scene_fn, params = CASES[name]
     dtype = jnp.result_type(float)
     params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
@@ -88,11 +90,11 @@ def bench_case(name, t_end, reps, F0=5e3, tol=1e-9):
         return m["r_pid"], m["bandwidth_ps"], sol.stats.steps
 
     for label, f in (("simulate", fwd_run), ("simulate_ad", ad_run)):
-        j = jax.jit(f)
-        c, t = _time(lambda j=j: j(params), reps)
+        j, c, mib = _compile(f, params)
+        t = _time(lambda j=j: j(params), reps)
         steps = int(j(params)[2])
         rows.append(dict(case=name, run=label, compile_s=c, time_s=t,
-                         mem_mib=_mem(j, params), steps=steps))  # fmt: skip
+                         mem_mib=mib, steps=steps))  # fmt: skip
 
     def grad_row(label, names, mode, measures, checkpoints=None):
         p = {k: params[k] for k in names}
@@ -104,22 +106,64 @@ def bench_case(name, t_end, reps, F0=5e3, tol=1e-9):
             lambda **q: scene_fn(**q, **fixed), F0, float(t_end), measures, "energy",
             tuple(sorted(dict(kw, mode=mode).items())),
         )  # fmt: skip
-        j = eqx.filter_jit(lambda q: _measure_grad(f, q, mode))
-        c, t = _time(lambda: j(p), reps)
+        j, c, mib = _compile(lambda q: _measure_grad(f, q, mode), p)
+        t = _time(lambda: j(p), reps)
         g = j(p)
         rows.append(dict(case=name, run=label, compile_s=c, time_s=t,
-                         mem_mib=_mem(j, p), steps=int(g.steps)))  # fmt: skip
+                         mem_mib=mib, steps=int(g.steps)))  # fmt: skip
 
     names = list(params)
     both = ("r_pid", "bandwidth_ps")
     grad_row("fwd-1p", names[:1], "forward", both)
-    grad_row("fwd-3p", names, "forward", both)
+    if not smoke:
+        grad_row("fwd-3p", names, "forward", both)
     grad_row("rev-default-ck", names, "reverse", ("r_pid",))
-    grad_row("rev-1000ck", names, "reverse", ("r_pid",), checkpoints=1000)
+    if not smoke:
+        grad_row("rev-1000ck", names, "reverse", ("r_pid",), checkpoints=1000)
     base = rows[0]["time_s"]
     for r in rows:
         r["ratio"] = r["time_s"] / base
     return rows
+
+
+def ablation(t_end=0.1, tol=1e-9, F0=5e3, d0=4e-4):
+    """d r_pid / d d0 of 1 granule by formulation and step-end treatment vs FD.
+
+    Central differences of each variant's own values, relative steps
+    1e-3 .. 1e-9 by 10; the best-agreeing successive pair is the estimate.
+    """
+    import numpy as np
+
+    variants = (
+        ("standard, frozen grid", dict(formulation="standard", track_events=False)),
+        ("impulse, frozen grid", dict(formulation="impulse", track_events=False)),
+        ("impulse, tracking", dict(formulation="impulse", track_events=True)),
+    )
+    out = {}
+    sf = lambda d0: pidjax.paper_scene(1, 1, d0=d0)  # noqa: E731
+    for label, kw in variants:
+        g = lambda x, kw=kw: pidjax.measure_grad(  # noqa: E731
+            sf, {"d0": x}, F0=F0, t_end=t_end, measures=("r_pid",), tol=tol, **kw
+        )
+        g0 = g(d0)
+        fd = []
+        for e in range(3, 10):
+            h = d0 * 10.0**-e
+            fd.append(
+                (float(g(d0 + h).values["r_pid"]) - float(g(d0 - h).values["r_pid"]))
+                / (2 * h)
+            )
+        fd = np.array(fd)
+        k = int(np.argmin(np.abs(np.diff(fd)) / np.abs(fd[1:])))
+        out[label] = dict(
+            pathwise=float(g0.grads["r_pid"]["d0"]), fd=fd.tolist(),
+            fd_best=float(fd[k + 1]), steps=int(g0.steps), impacts=int(g0.impacts),
+        )  # fmt: skip
+        r = out[label]
+        print(f"{label:24s} pathwise {r['pathwise']:12.5e}  FD {r['fd_best']:12.5e}  "
+              f"rel.err {(r['pathwise'] - r['fd_best']) / abs(r['fd_best']):10.2e}  "
+              f"steps {r['steps']}  impacts {r['impacts']}")  # fmt: skip
+    return out
 
 
 def main(argv=None):
@@ -127,7 +171,14 @@ def main(argv=None):
     ap.add_argument("--smoke", action="store_true", help="tiny horizons, 1 rep")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--out", default=None, help="JSON output path")
+    ap.add_argument("--ablation", action="store_true", help="formulation ablation only")
     a = ap.parse_args(argv)
+    if a.ablation:
+        res = ablation()
+        if a.out:
+            with open(a.out, "w") as fh:
+                json.dump(res, fh, indent=1)
+        return
     horizons = {"1 granule": 10.0, "3 granules": 1.0}
     reps = a.reps
     if a.smoke:
@@ -135,7 +186,7 @@ def main(argv=None):
         reps = 1
     rows = []
     for name, t_end in horizons.items():
-        rows += bench_case(name, t_end, reps)
+        rows += bench_case(name, t_end, reps, smoke=a.smoke)
     head = (
         f"{'case':11s} {'run':15s} {'steps':>7s} {'compile s':>9s} {'time s':>9s} "
         f"{'memory MiB':>10s} {'value_and_grad / forward':>24s}"

@@ -3,7 +3,7 @@
 1 granule, Config 1, 5 kN, d0 = 0.4 mm: d r_pid / d d0 and d bandwidth_ps /
 d d0 over horizons 0.05 .. 10 s (forward mode, `pidjax.gradient_growth`),
 against central differences at two relative steps. Writes
-docs/figures/gradient_growth.png and docs/gradient_growth.json and prints a
+docs/figures/gradient_growth.png and docs/figures/gradient_growth.json, prints a
 table.
 
     python sweeps/gradient_growth.py            # 12 horizons, 0.05 .. 10 s
@@ -49,7 +49,7 @@ def main(argv=None):
             f"{pw[0]:11.3e} {fd[0, 0]:11.3e} {fd[1, 0]:11.3e} "
             f"{pw[1]:11.3e} {fd[0, 1]:11.3e} {fd[1, 1]:11.3e}"
         )
-    with open(out / "gradient_growth.json", "w") as fh:
+    with open(out / "figures" / "gradient_growth.json", "w") as fh:
         json.dump({k: np.asarray(v).tolist() for k, v in res.items()}, fh, indent=1)
 
     import matplotlib

@@ -141,6 +141,21 @@ def test_reverse_equals_forward_1d(base1):
             assert r == pytest.approx(f, rel=1e-9, abs=1e-12 * abs(f) + 1e-300), (m, name)
 
 
+@pytest.mark.slow
+def test_jacfwd_through_simulate_differentiable(base1):
+    import jax
+
+    def bw(d0):
+        sol = pidjax.simulate(
+            pidjax.paper_scene(1, 1, d0=d0), F0=P1["F0"], t_end=T1, tol=TOL,
+            differentiable="forward",
+        )  # fmt: skip
+        return pidjax.metrics(sol)["bandwidth_ps"]
+
+    d = float(jax.jacfwd(bw)(P1["d0"]))
+    assert d == pytest.approx(float(base1.grads["bandwidth_ps"]["d0"]), rel=1e-9)
+
+
 def scene3(d0, dv, mu):
     return pidjax.paper_scene(3, 1, d0=d0, dv=dv, mu=mu)
 
@@ -149,8 +164,8 @@ P3 = {"d0": 7e-3, "dv": 11.4e-3, "mu": 0.099}
 M3 = ("r_pid", "r_ps")
 
 
-def grad3(params):
-    return pidjax.measure_grad(scene3, params, F0=5e3, t_end=0.05, measures=M3, tol=1e-10)
+def grad3(params, t_end=0.05):
+    return pidjax.measure_grad(scene3, params, F0=5e3, t_end=t_end, measures=M3, tol=1e-10)
 
 
 @pytest.mark.slow
@@ -168,17 +183,19 @@ def test_stack_matches_central_differences_2d(name):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="chatter against the ceiling (dv = 0.2 mm: 90 impacts in 0.05 s): "
-    "touches below the controller's overlap floor open inside steps and the "
-    "pathwise d/d dv is wrong by orders of magnitude (measured 3e12 /m); fix: event "
-    "tracking of resting touches",
+    reason="top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): the "
+    "pathwise d/d dv is off by 2 % (r_pid) / 0.5 % (r_ps), steadily over the FD "
+    "steps; suspected: touches in the stack below the controller's overlap floor "
+    "open inside steps (no event tracking), and the friction law keeps the "
+    "delta^(-3/4) damping Jacobian; fix: track those touches as events",
 )
-def test_dv_at_ceiling_chatter_matches_central_differences_2d():
-    p = {**P3, "dv": 2e-4}
-    g = grad3(p)
-    fd = central_fd(lambda q: grad3(q).values, p, "dv", ("r_ps",), HALVING)
-    est, _ = fd["r_ps"]
-    assert abs(float(g.grads["r_ps"]["dv"]) - est) <= 1e-2 * abs(est)
+def test_dv_with_ceiling_contact_matches_central_differences_2d():
+    p = {**P3, "dv": 1e-3}
+    g = grad3(p, t_end=0.02)
+    assert bool(g.ok) and int(g.impacts) >= 5
+    fd = central_fd(lambda q: grad3(q, t_end=0.02).values, p, "dv", M3, HALVING)
+    for m, (est, _) in fd.items():
+        assert abs(float(g.grads[m]["dv"]) - est) <= REL * abs(est), (m, est)
 
 
 @pytest.mark.slow
