@@ -53,9 +53,15 @@ def test_impacts_change_the_measures_and_keep_the_balance():
     mt = pidjax.metrics(sol)
     assert int(mt["impacts"]) > 50
     assert float(mt["energy_residual"]) < 1e-6
-    # Eventual dissipation accounts for all of the input energy (Eq. 6).
+    # Eventual dissipation (Eq. 6) plus the energy still stored at t_end
+    # accounts for all of the input energy, to the balance residual; and by
+    # 10 s almost nothing is left (how little depends on the chaotic impact
+    # sequence: 0.013 % in one trajectory, so bound it loosely).
+    led = sol.ledger
+    stored = 100.0 * float((led.E_PS[-1] + led.E_PID[-1]) / led.E_in[-1])
     total = float(mt["r_pid"] + mt["r_ps"])
-    assert total == pytest.approx(100.0, abs=0.01)
+    assert total + stored == pytest.approx(100.0, abs=1e-5)
+    assert 0 <= stored < 0.1
     assert 0 < float(mt["r_pid"]) < 100
     # Not the linear case any more.
     assert abs(float(mt["decay_time_ps"]) - 18.8 / C) > 1e-3
