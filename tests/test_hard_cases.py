@@ -16,8 +16,8 @@ Measured numbers for the bounds were taken on this machine at tol 1e-9 (the
 default) unless stated; `docs/hard_cases.md` tabulates them.
 
 Three bugs these cases found were fixed upstream while they were written; the
-cases stay as regression tests (see the note below the imports). Open bugs of
-the API are `xfail(strict=True)` in `test_reliability.py`.
+cases stay as regression tests (see the note below the imports). The API gaps
+`test_reliability.py` found are fixed (its test comments say what was wrong).
 """
 
 from __future__ import annotations
