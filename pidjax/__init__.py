@@ -35,9 +35,12 @@ from ._gradients import gradient_growth as gradient_growth
 from ._gradients import measure_fn as measure_fn
 from ._gradients import measure_grad as measure_grad
 from ._gradients import simulate_ad as simulate_ad
+from ._integrate import INVALID_INPUT as INVALID_INPUT
 from ._integrate import SOLVERS as SOLVERS
+from ._integrate import SamplingWarning as SamplingWarning
 from ._integrate import Solution as Solution
 from ._integrate import SolverStats as SolverStats
+from ._integrate import result_name as result_name
 from ._integrate import simulate as simulate
 from ._metrics import METRIC_KEYS as METRIC_KEYS
 from ._metrics import metrics as metrics

@@ -45,8 +45,9 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
     Returns:
         A dict of JAX scalars:
 
-        - `energy_residual`: max over samples of |E_in - (E_PS + E_PID + W_PS
-          + W_vis + W_f)| / E_in [-].
+        - `energy_residual`: max over samples of |E_in + E(0) - (E_PS + E_PID
+          + W_PS + W_vis + W_f)| / (E_in(t_end) + E(0)) [-], E(0) the energy
+          stored at t = 0 (zero from rest); see `balance_residual`.
         - `r_pid`, `r_ps`: eventual dissipation of the PID and the PS (Eq. 6) [%].
         - `bandwidth_ps`: Eq. 7 on the PS envelope [rad/s].
         - `bandwidth_sys`: Eq. 7 on `sqrt(E_PS + E_PID)`, the system envelope
