@@ -33,8 +33,12 @@ left to error control) open inside steps; with ceiling contacts (dv = 1 mm,
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
 `mode="reverse"` (jax.grad / jacrev) uses diffrax's
-`RecursiveCheckpointAdjoint(checkpoints)`. Both give the same numbers
-(tested to 1e-9 relative).
+`RecursiveCheckpointAdjoint(checkpoints)`. They agree to the rounding
+noise of the adaptive grid: two compiled programs round differently and
+the grid follows (values 1e-9, derivatives 1.4e-5 relative apart, measured).
+Forward mode is the cheaper (docs/gradients.md: 1 granule, 10 s, 1.6x the
+forward run for 1 parameter, 2.8x for 3; reverse with diffrax's default
+checkpoints 24x).
 
 Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
 the horizon and impact count (`gradient_growth`, docs/figures/

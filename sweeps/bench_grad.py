@@ -49,6 +49,25 @@ CASES = {
 }
 
 
+HEAD = (
+    f"{'case':11s} {'run':15s} {'steps':>7s} {'compile s':>9s} {'time s':>9s} "
+    f"{'memory MiB':>10s} {'value_and_grad / forward':>24s}"
+)
+
+
+class _Rows(list):
+    """Rows of the table, printed as they come (ratio to the case's first row)."""
+
+    def append(self, r):
+        r["ratio"] = r["time_s"] / (self[0]["time_s"] if self else r["time_s"])
+        super().append(r)
+        print(
+            f"{r['case']:11s} {r['run']:15s} {r['steps']:7d} {r['compile_s']:9.1f} "
+            f"{r['time_s']:9.4f} {r['mem_mib']:10.2f} {r['ratio']:24.2f}",
+            flush=True,
+        )
+
+
 def _compile(fn, *args):
     """(compiled, compile seconds, MiB of arguments + outputs + temporaries)."""
     t = time.perf_counter()
@@ -77,7 +96,7 @@ def bench_case(name, t_end, reps, F0=5e3, tol=1e-9, smoke=False):
     scene_fn, params = CASES[name]
     dtype = jnp.result_type(float)
     params = {k: jnp.asarray(v, dtype) for k, v in params.items()}
-    rows = []
+    rows = _Rows()
 
     def fwd_run(p):
         sol = pidjax.simulate(scene_fn(**p), F0=F0, t_end=t_end, tol=tol, throw=False)
@@ -120,9 +139,6 @@ def bench_case(name, t_end, reps, F0=5e3, tol=1e-9, smoke=False):
     grad_row("rev-default-ck", names, "reverse", ("r_pid",))
     if not smoke:
         grad_row("rev-1000ck", names, "reverse", ("r_pid",), checkpoints=1000)
-    base = rows[0]["time_s"]
-    for r in rows:
-        r["ratio"] = r["time_s"] / base
     return rows
 
 
@@ -171,6 +187,8 @@ def main(argv=None):
     ap.add_argument("--smoke", action="store_true", help="tiny horizons, 1 rep")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--out", default=None, help="JSON output path")
+    ap.add_argument("--t1", type=float, default=10.0, help="1-granule horizon [s]")
+    ap.add_argument("--t3", type=float, default=1.0, help="3-granule horizon [s]")
     ap.add_argument("--ablation", action="store_true", help="formulation ablation only")
     a = ap.parse_args(argv)
     if a.ablation:
@@ -179,24 +197,15 @@ def main(argv=None):
             with open(a.out, "w") as fh:
                 json.dump(res, fh, indent=1)
         return
-    horizons = {"1 granule": 10.0, "3 granules": 1.0}
+    horizons = {"1 granule": a.t1, "3 granules": a.t3}
     reps = a.reps
     if a.smoke:
         horizons = {"1 granule": 0.02}
         reps = 1
+    print(HEAD, flush=True)
     rows = []
     for name, t_end in horizons.items():
         rows += bench_case(name, t_end, reps, smoke=a.smoke)
-    head = (
-        f"{'case':11s} {'run':15s} {'steps':>7s} {'compile s':>9s} {'time s':>9s} "
-        f"{'memory MiB':>10s} {'value_and_grad / forward':>24s}"
-    )
-    print(head)
-    for r in rows:
-        print(
-            f"{r['case']:11s} {r['run']:15s} {r['steps']:7d} {r['compile_s']:9.1f} "
-            f"{r['time_s']:9.4f} {r['mem_mib']:10.2f} {r['ratio']:24.2f}"
-        )
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(horizons=horizons, reps=reps, rows=rows), fh, indent=1)
