@@ -160,6 +160,7 @@ def main(argv=None):
         results["F0"].append((f"{F0:g}", r))
         print("F0", F0, r, flush=True)
 
+    granule_horizons = "/".join(f"{t:g}" for t in sorted({t for _, t in granules}))
     md = [
         "# Cost scaling (issue 5)",
         "",
@@ -171,7 +172,7 @@ def main(argv=None):
         "peak_MiB: arguments + outputs + temporaries of the compiled solve "
         "(XLA buffer assignment); output_MiB: the saved samples.",
         "",
-        table("Granules (5 kN, horizon in the first study's list)", "granules",
+        table(f"Granules, 5 kN, {granule_horizons} s", "granules",
               results["granules"]),
         table("Horizon [s], 1 granule Config 1, 5 kN", "t_end", results["horizon_1"]),
         table("Horizon [s], 3 granules, 5 kN", "t_end", results["horizon_3"]),
