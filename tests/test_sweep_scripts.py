@@ -13,12 +13,12 @@ import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 FAST = ["fig03", "fig04", "bench_core"]
-SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11"]
+SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling"]
 
 
 def _run(name, tmp_path):
     args = [sys.executable, str(SWEEPS / f"{name}.py"), "--smoke"]
-    if name.startswith("fig"):
+    if name.startswith("fig") or name == "bench_scaling":
         args += ["--out", str(tmp_path)]
     res = subprocess.run(args, capture_output=True, text=True, cwd=SWEEPS, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -37,3 +37,9 @@ def test_script_smoke(name, tmp_path):
     if name in ("fig03", "fig05", "fig07", "fig09", "fig10"):
         summary = json.loads(out[out.index("{") :])
         assert summary["failed_lanes"] == 0
+    if name == "bench_scaling":
+        rows = json.loads((tmp_path / "scaling.json").read_text())
+        assert set(rows) == {"granules", "horizon_1", "horizon_3", "F0"}
+        for study in rows.values():
+            for _, r in study:
+                assert r["residual"] < 1e-7 and r["steps"] > 0 and r["peak_MiB"] > 0
