@@ -35,7 +35,7 @@ one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
 `mode="reverse"` (jax.grad / jacrev) uses diffrax's
 `RecursiveCheckpointAdjoint(checkpoints)`. They agree to the rounding
 noise of the adaptive grid: two compiled programs round differently and
-the grid follows (values 1e-9, derivatives up to 5e-5 relative apart, measured).
+the grid follows (values 1e-9, derivatives up to 1.4e-4 relative apart, measured).
 Forward mode is the cheaper (docs/gradients.md: 1 granule, 10 s, 1.6x the
 forward run for 1 parameter, 2.8x for 3; reverse with diffrax's default
 checkpoints 24x).
