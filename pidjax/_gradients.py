@@ -33,9 +33,10 @@ left to error control) open inside steps; with ceiling contacts (dv = 1 mm,
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
 `mode="reverse"` (jax.grad / jacrev) uses diffrax's
-`RecursiveCheckpointAdjoint(checkpoints)`. They agree to the rounding
-noise of the adaptive grid: two compiled programs round differently and
-the grid follows (values 1e-9, derivatives up to 1.4e-4 relative apart, measured).
+`RecursiveCheckpointAdjoint(checkpoints)`. Reverse mode is NOT verified:
+against forward mode (which matches central differences) d r_pid agreed
+to 1e-5 .. 1.4e-4 but d r_ps / d d0 was 3.4e-3 off (docs/gradients.md);
+prefer forward mode.
 Forward mode is the cheaper (docs/gradients.md: 1 granule, 10 s, 1.6x the
 forward run for 1 parameter, 2.8x for 3; reverse with diffrax's default
 checkpoints 24x).
@@ -763,8 +764,9 @@ def measure_grad(
         t_end: horizon [s].
         measures: metric keys, default every float metric
             (`DIFFERENTIABLE_MEASURES`).
-        mode: "forward" (jvp per parameter: best for 1-3 parameters) or
-            "reverse" (one backward pass per measure, checkpointed).
+        mode: "forward" (jvp per parameter: best for 1-3 parameters; the
+            verified one) or "reverse" (one backward pass per measure,
+            checkpointed; not verified: see the module docstring).
         **kw: passed to `simulate_ad`: tol, fs, checkpoints, max_steps,
             track_events, formulation, t0, envelope (to `metrics`).
 
