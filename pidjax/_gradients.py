@@ -73,7 +73,7 @@ from ._dynamics import (
     make_model,
 )
 from ._energy import ledger_from_states
-from ._integrate import Solution, SolverStats
+from ._integrate import _INPUT_MESSAGES, Solution, SolverStats, _input_flags
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D
 from ._solver import LawsonDopri5
@@ -491,6 +491,10 @@ def _solve_ad(
     else:
         args = flat
         fn = lambda t, y, a: y  # noqa: E731
+    # The run-time input checks of `simulate` (an optimiser may drive a traced
+    # clearance negative): an error naming the input, never a silent NaN.
+    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
+    y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     m_eff, R_eff, E_eff = model.contact_constants()

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import equinox as eqx
 import numpy as np
 import pytest
 import scipy.integrate
@@ -224,3 +225,18 @@ def test_bench_grad_smoke(tmp_path):
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "value_and_grad / forward" in out.stdout
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("d0", -1e-4, r"d0, dv \(traced layout"),
+        ("alpha_n", -1.0, r"alpha_n, mu, k_s \(traced"),
+    ],
+)
+def test_bad_traced_values_raise_not_nan(name, value, message):
+    # An optimiser can drive a traced parameter out of range: the solve must
+    # say which input is wrong (the run-time checks of `simulate`), never
+    # return NaN gradients silently.
+    with pytest.raises(eqx.EquinoxRuntimeError, match=message):
+        grad1({**P1, name: value})
