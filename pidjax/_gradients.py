@@ -72,8 +72,7 @@ from ._dynamics import (
     _pairs,
     make_model,
 )
-from ._energy import ledger_from_states
-from ._integrate import _INPUT_MESSAGES, Solution, SolverStats, _input_flags
+from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _solution
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D
 from ._solver import LawsonDopri5
@@ -491,10 +490,6 @@ def _solve_ad(
     else:
         args = flat
         fn = lambda t, y, a: y  # noqa: E731
-    # The run-time input checks of `simulate` (an optimiser may drive a traced
-    # clearance negative): an error naming the input, never a silent NaN.
-    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
-    y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     m_eff, R_eff, E_eff = model.contact_constants()
@@ -530,29 +525,17 @@ def _solve_ad(
         throw=False,
         adjoint=adjoint,
     )
-    states = jax.vmap(flat.unravel)(sol.ys[0])
-    *_, impacts, max_overlap, max_speed = sol.controller_state
-    stats = SolverStats(
-        steps=sol.stats["num_accepted_steps"],
-        rejected_steps=sol.stats["num_rejected_steps"],
-        impacts=impacts,
-        max_overlap=max_overlap,
-        max_impact_speed=max_speed,
-        result=sol.result,
+    # The run-time input checks of `simulate` (an optimiser may drive a traced
+    # clearance negative): an error naming the input, never a silent NaN.
+    # Checked on the output, not on y0 as `_solve` does: tying y0 to the check
+    # changes XLA's round-off, hence the adaptive grid, hence the pathwise
+    # derivative by ~2e-5 (measured on d r_ps / d E), and these solves exist
+    # for their derivatives.
+    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
+    ys = eqx.branched_error_if(
+        sol.ys[0], jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES
     )
-    return Solution(
-        ts=ts,
-        z=states.z,
-        z_dot=states.z_dot,
-        positions=states.pos,
-        velocities=states.vel,
-        spins=getattr(states, "spin", None),
-        ledger=ledger_from_states(model, states),
-        stats=stats,
-        scene=scene,
-        F0=F0,
-        t0=t0,
-    )
+    return _solution(sol, ys, flat, model, ts=ts, F0=F0, t0=t0)
 
 
 MODES = ("forward", "reverse")

@@ -262,7 +262,13 @@ def _solve(
         max_steps=max_steps,
         throw=False,
     )
-    states = jax.vmap(flat.unravel)(sol.ys)
+    return _solution(sol, sol.ys, flat, model, ts=ts, F0=F0, t0=t0)
+
+
+def _solution(sol, ys, flat, model, *, ts, F0, t0):
+    """A `Solution` from a diffrax solution, its saved flat states `ys` (one
+    row per sample time) and the contact-aware controller's final state."""
+    states = jax.vmap(flat.unravel)(ys)
     *_, impacts, max_overlap, max_speed = sol.controller_state
     stats = SolverStats(
         steps=sol.stats["num_accepted_steps"],
@@ -281,7 +287,7 @@ def _solve(
         spins=getattr(states, "spin", None),
         ledger=ledger_from_states(model, states),
         stats=stats,
-        scene=scene,
+        scene=model.scene,
         F0=F0,
         t0=t0,
     )
