@@ -72,7 +72,7 @@ from ._dynamics import (
     _pairs,
     make_model,
 )
-from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _solution
+from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _make_controller, _solution
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D
 from ._solver import LawsonDopri5
@@ -111,7 +111,50 @@ def _stop(tree):
     return jtu.tree_map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
 
 
-class ImpulseFlatModel(eqx.Module):
+class _ImpulseModel(eqx.Module):
+    """What the 1D and 2D impulse-corrected models share: the flat model they
+    wrap, the map back to physical states, and the solver/controller interface
+    (evaluated on physical states)."""
+
+    flat: FlatModel
+
+    @property
+    def model(self):
+        return self.flat.model
+
+    @property
+    def flow(self):
+        return self.flat.flow
+
+    @property
+    def scene(self):
+        return self.flat.scene
+
+    def to_physical(self, yt):
+        return jax.flatten_util.ravel_pytree(self.to_physical_tree(yt))[0]
+
+    def vector_field(self, t, yt):
+        lin = jax.flatten_util.ravel_pytree(self.model.linear_part(self.flat.unravel(yt)))[
+            0
+        ]
+        return lin + self.interaction(t, yt)
+
+    def free_flow(self, yt, h):
+        return self.flat.flow(yt, h)
+
+    def contact_gaps(self, yt):
+        return self.model.contact_gaps(self.to_physical_tree(yt))
+
+    def gap_acceleration_bound(self, y0, y1, h):
+        return self.model.gap_acceleration_bound(
+            self.to_physical_tree(y0), self.to_physical_tree(y1), h
+        )
+
+    def error_scales(self):
+        return self.flat.error_scales()
+
+
+class ImpulseFlatModel(_ImpulseModel):
     """A 1D model integrated in impulse-corrected velocities (gradient-friendly).
 
     The damping force of a contact, `D = gamma delta^(1/4) delta'`, is the time
@@ -128,7 +171,6 @@ class ImpulseFlatModel(eqx.Module):
     same ODE solution; `to_physical` maps back, and every output is physical.
     """
 
-    flat: FlatModel
     elastic: Model1D  # the same model with alpha_n = 0: elastic contact forces
 
     @classmethod
@@ -143,18 +185,6 @@ class ImpulseFlatModel(eqx.Module):
         )
         self = cls(flat=flat, elastic=elastic)
         return self, self.from_physical(y0)
-
-    @property
-    def model(self):
-        return self.flat.model
-
-    @property
-    def flow(self):
-        return self.flat.flow
-
-    @property
-    def scene(self):
-        return self.flat.scene
 
     def _impulses(self, y):
         """Per-body damping impulses: granules (N,) [N s], PS [N s]; and Q (C,)."""
@@ -184,9 +214,6 @@ class ImpulseFlatModel(eqx.Module):
             y,
             (s.P_ps + r_z * z_dot, s.W_vis + jnp.sum(Q * delta_dot)),
         )
-
-    def to_physical(self, yt):
-        return jax.flatten_util.ravel_pytree(self.to_physical_tree(yt))[0]
 
     def from_physical(self, y_flat):
         y = self.flat.unravel(y_flat)
@@ -229,28 +256,8 @@ class ImpulseFlatModel(eqx.Module):
         )
         return jax.flatten_util.ravel_pytree(out)[0]
 
-    def vector_field(self, t, yt):
-        lin = jax.flatten_util.ravel_pytree(self.model.linear_part(self.flat.unravel(yt)))[
-            0
-        ]
-        return lin + self.interaction(t, yt)
 
-    def free_flow(self, yt, h):
-        return self.flat.flow(yt, h)
-
-    def contact_gaps(self, yt):
-        return self.model.contact_gaps(self.to_physical_tree(yt))
-
-    def gap_acceleration_bound(self, y0, y1, h):
-        return self.model.gap_acceleration_bound(
-            self.to_physical_tree(y0), self.to_physical_tree(y1), h
-        )
-
-    def error_scales(self):
-        return self.flat.error_scales()
-
-
-class ImpulseFlatModel2D(eqx.Module):
+class ImpulseFlatModel2D(_ImpulseModel):
     """`ImpulseFlatModel` for 2D scenes (normal damping moved into impulses).
 
     The state carries `u_i = v_i - I_i / m_i` with the damping impulses
@@ -264,25 +271,11 @@ class ImpulseFlatModel2D(eqx.Module):
     maps back.
     """
 
-    flat: FlatModel
-
     @classmethod
     def build(cls, model):
         flat, y0 = FlatModel.build(model)
         self = cls(flat=flat)
         return self, self.from_physical(y0)
-
-    @property
-    def model(self):
-        return self.flat.model
-
-    @property
-    def flow(self):
-        return self.flat.flow
-
-    @property
-    def scene(self):
-        return self.flat.scene
 
     def _impulses(self, y):
         """Granule impulses (N, 2) [N s], PS x-impulse [N s], Q (C,), pair normals."""
@@ -315,9 +308,6 @@ class ImpulseFlatModel2D(eqx.Module):
             (s.P_ps + r_z * z_dot, s.W_vis + jnp.sum(Q * delta_dot)),
         )
 
-    def to_physical(self, yt):
-        return jax.flatten_util.ravel_pytree(self.to_physical_tree(yt))[0]
-
     def from_physical(self, y_flat):
         y = self.flat.unravel(y_flat)
         imp, r_z, Q = self._impulses(y)
@@ -338,7 +328,7 @@ class ImpulseFlatModel2D(eqx.Module):
         s = self.flat.unravel(yt)
         sc = self.scene
         ps, mat, N = sc.ps, sc.material, sc.n_granules
-        _, r_z, Q = self._impulses(s)
+        imp, r_z, Q = self._impulses(s)
         y = self.to_physical_tree(yt)
         g = self.model.interaction(t, y)  # physical rates, full forces
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
@@ -373,19 +363,13 @@ class ImpulseFlatModel2D(eqx.Module):
             (
                 r_z / ps.m,
                 (F + F_d) / ps.m - ps.C * r_z / ps.m**2,
-                self._impulses(s)[0] / sc.masses[:, None],
+                imp / sc.masses[:, None],
                 force / sc.masses[:, None],
                 (F + F_d) * y.z_dot - r_z * z_acc,
                 -jnp.sum(Q * delta_ddot),
             ),
         )
         return jax.flatten_util.ravel_pytree(out)[0]
-
-    vector_field = ImpulseFlatModel.vector_field
-    free_flow = ImpulseFlatModel.free_flow
-    contact_gaps = ImpulseFlatModel.contact_gaps
-    gap_acceleration_bound = ImpulseFlatModel.gap_acceleration_bound
-    error_scales = ImpulseFlatModel.error_scales
 
 
 class TangentController(ContactAwareController):
@@ -492,22 +476,9 @@ def _solve_ad(
         fn = lambda t, y, a: y  # noqa: E731
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
-    m_eff, R_eff, E_eff = model.contact_constants()
     cls = TangentController if track_events else ContactAwareController
     extra = {"kappa_max": kappa_max} if track_events else {}
-    controller = cls(
-        **extra,
-        tol=tol,
-        scales=flat.error_scales(),
-        t_pulse=t0,
-        m_eff=m_eff,
-        R_eff=R_eff,
-        E_eff=E_eff,
-        speed_floor=1e-3 * model.velocity_scale(),
-        overlap_floor=1e-6 * model.length_scale(),
-        entry_fraction=entry_fraction,
-        dtmin=dtmin,
-    )
+    controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin, cls, **extra)
     controller = _stop(controller)
     sol = diffrax.diffeqsolve(
         term,

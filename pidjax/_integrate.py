@@ -236,19 +236,7 @@ def _solve(
         flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
         y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver, term = _make_solver(solver_name)
-    m_eff, R_eff, E_eff = model.contact_constants()
-    controller = ContactAwareController(
-        tol=tol,
-        scales=flat.error_scales(),
-        t_pulse=t0,
-        m_eff=m_eff,
-        R_eff=R_eff,
-        E_eff=E_eff,
-        speed_floor=1e-3 * model.velocity_scale(),
-        overlap_floor=1e-6 * model.length_scale(),
-        entry_fraction=entry_fraction,
-        dtmin=dtmin,
-    )
+    controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin)
     sol = diffrax.diffeqsolve(
         term,
         solver,
@@ -263,6 +251,29 @@ def _solve(
         throw=False,
     )
     return _solution(sol, sol.ys, flat, model, ts=ts, F0=F0, t0=t0)
+
+
+def _make_controller(
+    model, flat, tol, t0, entry_fraction, dtmin, cls=ContactAwareController, **extra
+):
+    """The contact-aware step controller of a model (`cls`: it or a subclass,
+    `extra` its own fields): contact constants, error scales and the floors
+    below which a touch counts as resting (1e-3 of the velocity scale, 1e-6
+    of the length scale)."""
+    m_eff, R_eff, E_eff = model.contact_constants()
+    return cls(
+        **extra,
+        tol=tol,
+        scales=flat.error_scales(),
+        t_pulse=t0,
+        m_eff=m_eff,
+        R_eff=R_eff,
+        E_eff=E_eff,
+        speed_floor=1e-3 * model.velocity_scale(),
+        overlap_floor=1e-6 * model.length_scale(),
+        entry_fraction=entry_fraction,
+        dtmin=dtmin,
+    )
 
 
 def _solution(sol, ys, flat, model, *, ts, F0, t0):
