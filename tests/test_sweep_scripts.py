@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-FAST = ["fig03", "fig04", "bench_core"]
+FAST = ["fig03", "fig04", "bench_core", "bench_vector_field"]
 SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling"]
 
 
