@@ -326,15 +326,22 @@ def smoothed_objective(
     }
 
 
-def _score_estimate(prob: _Problem, theta: np.ndarray, pairs: int, seed, chunk=None):
-    """Antithetic Gaussian-smoothing estimate of J and dJ/dtheta at theta (P,)."""
+def _score_estimate(
+    prob: _Problem, theta: np.ndarray, pairs: int, seed, chunk=None, sigma=None
+):
+    """Antithetic Gaussian-smoothing estimate of J and dJ/dtheta at theta (P,).
+
+    `sigma` (default `prob.sigma`) is the scatter of this estimate; samples are
+    clipped to `prob.clip_range()` (the range checked for `prob.sigma`).
+    """
+    sigma = prob.sigma if sigma is None else float(sigma)
     P = theta.size
     eps = _normals(seed, (pairs, P))
-    th = np.concatenate([theta + prob.sigma * eps, theta - prob.sigma * eps])
+    th = np.concatenate([theta + sigma * eps, theta - sigma * eps])
     vals, ok = prob.run(np.exp(th), chunk=chunk)
     f_plus, f_minus = vals[:pairs], vals[pairs:]
     good = ok[:pairs] & ok[pairs:]
-    per_pair = ((f_plus - f_minus) / (2.0 * prob.sigma))[:, None] * eps  # (pairs, P)
+    per_pair = ((f_plus - f_minus) / (2.0 * sigma))[:, None] * eps  # (pairs, P)
     per_pair, pair_mean = per_pair[good], 0.5 * (f_plus + f_minus)[good]
     k = max(int(good.sum()), 1)
 
@@ -520,6 +527,9 @@ class DesignHistory:
         final: (P,) the design after the last update [m].
         settings: the study's settings (scene kind, F0, sigma, pairs, run).
         wall_time_s: wall time of the loop [s].
+        sigma: (steps,) the smoothing scatter (std of log p) [-] each step's
+            runs used: `settings["sigma"]` throughout unless `optimize_container`
+            got a `sigma_schedule`; None in histories written before it existed.
     """
 
     objective: str
@@ -537,6 +547,7 @@ class DesignHistory:
     final: np.ndarray
     settings: dict
     wall_time_s: float = 0.0
+    sigma: np.ndarray | None = None
 
     def averaged(self, last: int) -> np.ndarray:
         """Geometric mean of the last `last` evaluated designs [m].
@@ -566,6 +577,8 @@ class DesignHistory:
         d = json.loads(Path(path).read_text())
         kw = {}
         for f in dataclasses.fields(cls):
+            if f.name not in d and f.default is not dataclasses.MISSING:
+                continue  # a field added later (e.g. sigma): keep its default
             v = d[f.name]
             if f.name == "params":
                 v = tuple(v)
@@ -573,6 +586,34 @@ class DesignHistory:
                 v = np.asarray(v, dtype=float)  # None (NaN in the file) -> nan
             kw[f.name] = v
         return cls(**kw)
+
+
+def _sigma_schedule(schedule, sigma: float, steps: int) -> np.ndarray:
+    """The smoothing scatter per step (steps,) [-]; ValueError if not in (0, 1]."""
+    if schedule is None:
+        return np.full(steps, sigma)
+    if callable(schedule):
+        vals = [schedule(k) for k in range(steps)]
+    elif isinstance(schedule, str):
+        raise ValueError(
+            f"sigma_schedule must be a sequence or a callable, got {schedule!r}"
+        )
+    else:
+        vals = schedule
+    try:
+        vals = np.asarray(vals, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"sigma_schedule must give numbers, got {schedule!r}") from None
+    if vals.shape != (steps,):
+        raise ValueError(
+            f"sigma_schedule must give one value per step ({steps}), got {vals.size}"
+        )
+    if not np.all(np.isfinite(vals)) or np.any(vals <= 0) or np.any(vals > 1):
+        raise ValueError(
+            "sigma_schedule values must be relative scatters in (0, 1], "
+            f"got {vals.tolist()}"
+        )
+    return vals
 
 
 def _tri(x):
@@ -593,6 +634,7 @@ def optimize_container(
     bounds=None,
     fixed: dict | None = None,
     sigma: float = 0.05,
+    sigma_schedule=None,
     pairs: int = 4,
     seed: int = 0,
     progress: bool = True,
@@ -634,7 +676,18 @@ def optimize_container(
         bounds: box (P, 2) or {name: (lo, hi)} [m] (default: paper value / 8
             to paper value x 4).
         fixed: values [m] of parameters held fixed (others: the paper's).
-        sigma: relative scatter of the smoothing (std of log p) [-].
+        sigma: relative scatter of the smoothing (std of log p) [-]: the
+            objective J, and the box check (the box widened by 4 sigma must
+            hold valid scenes).
+        sigma_schedule: None (every step uses `sigma`), or the scatter [-] per
+            step, each in (0, 1]: a sequence of `steps` values or a callable
+            `step -> sigma` (step = 0 ... steps - 1). Continuation: a larger
+            scatter early smooths J more (a flatter landscape, fewer local
+            maxima, a gradient of higher signal-to-noise), and the last steps
+            at `sigma` optimize J itself. Samples of a larger scatter are
+            clipped to the range checked for `sigma` (the box widened by
+            4 sigma), so the early steps follow the gradient of the clipped,
+            wider smoothing. `DesignHistory.sigma` records the value per step.
         pairs: antithetic pairs per step.
         seed: seed of the perturbations.
         progress: show a progress bar.
@@ -646,8 +699,8 @@ def optimize_container(
 
     Raises:
         ValueError: unknown scene kind, parameter or objective; bad bounds,
-            start, sigma, pairs or steps; a box whose widened corners are not
-            valid scenes.
+            start, sigma, sigma_schedule, pairs or steps; a box whose widened
+            corners are not valid scenes.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -673,6 +726,7 @@ def optimize_container(
         raise ValueError(
             f"steps and pairs must be >= 1, got steps={steps!r}, pairs={pairs!r}"
         )
+    sigmas = _sigma_schedule(sigma_schedule, prob.sigma, steps)
     P = len(prob.params)
     if start is None:
         start = [_paper_value(prob.n, p) for p in prob.params]
@@ -705,6 +759,7 @@ def optimize_container(
         "scene_kind": [prob.n, prob.config],
         "F0": prob.F0,
         "sigma": prob.sigma,
+        "sigma_schedule": None if sigma_schedule is None else sigmas.tolist(),
         "pairs": pairs,
         "steps": steps,
         "seed": seed,
@@ -722,7 +777,7 @@ def optimize_container(
     hist = None
     for step in range(steps):
         theta = np.asarray(theta_of(u))
-        est = _score_estimate(prob, theta, pairs, (seed, step))
+        est = _score_estimate(prob, theta, pairs, (seed, step), sigma=sigmas[step])
         sims += est["simulations"]
         fails += est["failed"]
         g = np.nan_to_num(est["grad"])  # a step whose runs all failed does not move
@@ -750,6 +805,7 @@ def optimize_container(
             final=np.exp(np.asarray(theta_of(u))),
             settings=settings,
             wall_time_s=time.perf_counter() - t_start,
+            sigma=sigmas[: step + 1].copy(),
         )
         if out is not None:
             hist.save(out)

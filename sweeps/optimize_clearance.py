@@ -10,8 +10,21 @@ grid evaluates it with `samples` runs per point; the optimizer
 gradients from `pairs` antithetic pairs per step) starts from three designs
 and may spend at most 25 % of the grid's runs per start. Every run is
 counted: grid points x samples, optimizer steps x 2 pairs. The optimizer's
-final designs are then re-evaluated with the grid's own estimator (same
-samples, same perturbations), counted separately as verification.
+final designs and the grid's best design are then re-measured with the
+grid's own estimator (`verify` fresh runs each, an independent seed, the
+same perturbations at every design), counted separately as verification.
+
+Continuation in the smoothing (`sigma_schedule` of `optimize_container`):
+each optimizer holds a larger scatter `sigma_start` for the first `hold`
+fraction of its steps, shrinks it geometrically to sigma = 0.15 by the
+`decay_end` fraction, and spends the remaining steps, hence the averaged
+answer, at sigma = 0.15: the objective J the grid evaluates. A wider smoothing
+early sees further (the gradient's signal grows with sigma, its noise falls
+as 1 / sigma) and flattens the secondary maxima and flat regions where
+constant-sigma starts stalled (docs/design.md).
+
+The optimizer seeds (`seed0` + start index) are held out: the settings were
+chosen in development runs with seeds 7-9 and 17-19 on the same grid.
 
 python sweeps/optimize_clearance.py            # full study (~15 min, 2 cores)
 python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
@@ -58,9 +71,22 @@ FULL = dict(
     pairs1=2,
     steps2=18,
     pairs2=4,
-    lr=0.25,  # docs/design.md also reports lr = 0.5 (docs/optimize_clearance_lr0.5.json)
+    lr1=0.25,  # Adam's rate on log p, cosine-decayed to a tenth over the steps
+    lr2=0.35,
+    # Continuation: sigma_start for the first `hold` fraction of the steps,
+    # geometric decay to sigma by the `decay_end` fraction, sigma after that.
+    # d0: 0.3 -> 0.15 over steps 0-12, steps 12-23 at 0.15; (d0, dv): 0.5 up to
+    # step 7, -> 0.15 by step 14, steps 14-17 at 0.15 (docs/design.md: chosen on
+    # development runs with seeds 7-9 and 17-19).
+    sigma_start1=0.3,
+    hold1=0.0,
+    decay_end1=0.5,
+    sigma_start2=0.5,
+    hold2=0.4,
+    decay_end2=0.75,
     average=8,  # the answer: geometric mean of the last 8 iterates
-    verify=32,  # fresh runs per design for the comparison (counted apart)
+    verify=256,  # fresh runs per design for the comparison (counted apart)
+    seed0=27,  # optimizer seeds 27, 28, 29: held out from the development runs
     starts1=[[2.5e-3], [7.0e-3], [20e-3]],
     starts2=[[2.5e-3, 20e-3], [7.0e-3, 11.4e-3], [20e-3, 3e-3]],
     tol_check=32,
@@ -96,6 +122,8 @@ def study(cfg, params, objectives, run_kw, log):
     one = len(params) == 1
     samples = cfg["samples1" if one else "samples2"]
     steps, pairs = (cfg["steps1"], cfg["pairs1"]) if one else (cfg["steps2"], cfg["pairs2"])
+    lr = cfg["lr1" if one else "lr2"]
+    schedule = sigma_schedule(cfg, steps, one)
     starts = cfg["starts1" if one else "starts2"]
     fixed = {} if "dv" in params else {"dv": PAPER["dv"]}
     chunk = 2 * cfg["pairs2"]
@@ -124,8 +152,8 @@ def study(cfg, params, objectives, run_kw, log):
             h = pidjax.optimize_container(
                 3, objective=name, params=params, F0=5e3, steps=steps, pairs=pairs,
                 start=start, bounds=[cfg["box"][p] for p in params], fixed=fixed,
-                sigma=cfg["sigma"], seed=7 + k,
-                optimizer=optax.adam(optax.cosine_decay_schedule(cfg["lr"], steps, 0.1)),
+                sigma=cfg["sigma"], sigma_schedule=schedule, seed=cfg["seed0"] + k,
+                optimizer=optax.adam(optax.cosine_decay_schedule(lr, steps, 0.1)),
                 progress=False, **run_kw,
             )  # fmt: skip
             runs.append((h, time.perf_counter() - t))
@@ -138,6 +166,7 @@ def study(cfg, params, objectives, run_kw, log):
             check, params, [name], cfg["verify"], fixed, chunk, cfg, run_kw, seed=2
         )[name]
         ref, ref_se = float(ver["value"][0]), float(ver["se"][0])
+        ref_pairs = ver["pairs"][0]
         out = {
             "grid_value": value.tolist(),
             "grid_se": se.tolist(),
@@ -148,7 +177,9 @@ def study(cfg, params, objectives, run_kw, log):
             "grid_best_verified_se": ref_se,
             "runs": [],
         }
-        for (h, wall), fin, v, s in zip(runs, finals, ver["value"][1:], ver["se"][1:]):
+        for (h, wall), fin, v, s, vp in zip(
+            runs, finals, ver["value"][1:], ver["se"][1:], ver["pairs"][1:]
+        ):
             sims = int(h.simulations[-1])
             out["runs"].append(
                 {
@@ -158,6 +189,7 @@ def study(cfg, params, objectives, run_kw, log):
                     "final_se": float(s),
                     "ratio_to_grid_best": float(v / ref),
                     "ratio_se": float(np.hypot(s / ref, v * ref_se / ref**2)),
+                    "ratio_se_paired": _paired_ratio_se(vp, ref_pairs),
                     "within_2pct": bool(v >= 0.98 * ref),
                     "ratio_to_grid_max_raw": float(v / value[best]),
                     "simulations": sims,
@@ -174,10 +206,34 @@ def study(cfg, params, objectives, run_kw, log):
                 f"(grid best {value[best]:.3f} +- {se[best]:.3f}, verified "
                 f"{ref:.3f} +- {ref_se:.3f}, at "
                 f"{np.round(designs[best] * 1e3, 2).tolist()} mm), {sims} runs "
-                f"= {100 * sims / n_grid:.0f} % of the grid, {wall:.0f} s"
+                f"= {100 * sims / n_grid:.0f} % of the grid, {wall:.0f} s; ratio "
+                f"{v / ref:.3f} +- {out['runs'][-1]['ratio_se_paired']:.3f}"
             )
         rec["objectives"][name] = out
     return rec
+
+
+def sigma_schedule(cfg, steps, one):
+    """Continuation: the smoothing scatter per optimizer step [-] (module docstring)."""
+    s0, s1 = cfg["sigma_start1" if one else "sigma_start2"], cfg["sigma"]
+    a = cfg["hold1" if one else "hold2"] * steps
+    b = cfg["decay_end1" if one else "decay_end2"] * steps
+    x = np.clip((np.arange(steps) - a) / max(b - a, 1e-9), 0.0, 1.0)
+    return (s0 * (s1 / s0) ** x).tolist()
+
+
+def _paired_ratio_se(a, b):
+    """Standard error [-] of mean(a) / mean(b) from per-pair means a, b (same
+    perturbations, so their covariance enters: the delta method)."""
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    n = a.size
+    if n < 2:
+        return float("nan")
+    r = a.mean() / b.mean()
+    c = np.cov(a, b)
+    var = (c[0, 0] + r**2 * c[1, 1] - 2 * r * c[0, 1]) / n
+    return float(np.sqrt(max(var, 0.0)) / abs(b.mean()))
 
 
 def _grid_all(designs, params, names, samples, fixed, chunk, cfg, run_kw, seed=1):
@@ -199,6 +255,7 @@ def _grid_all(designs, params, names, samples, fixed, chunk, cfg, run_kw, seed=1
         vals = np.where(np.isfinite(J["values"]), vals, np.nan)
         pair = 0.5 * (vals[:, : samples // 2] + vals[:, samples // 2 :])
         res[k] = {
+            "pairs": pair,
             "value": np.nanmean(pair, axis=1),
             "se": np.nanstd(pair, axis=1, ddof=1) / np.sqrt(np.sum(np.isfinite(pair), 1)),
         }
@@ -232,7 +289,8 @@ def _mm_ticks(axis):
     axis.set_minor_formatter(NullFormatter())
 
 
-def figure(records, path):
+def figure(records, path, rec_sigma):
+    """Grid J and the optimizer paths; open markers: steps at a wider sigma."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 9), constrained_layout=True)
     colors = ["C1", "C2", "C3"]
     for col, name in enumerate(OBJECTIVES):
@@ -249,8 +307,12 @@ def figure(records, path):
                 for k, run in enumerate(o["runs"]):
                     h = run["history"]
                     d = np.array(h["design"])[:, 0] * 1e3
-                    ax.plot(d, h["value"], "o-", ms=3, lw=0.8, color=colors[k],
+                    val_h = np.array(h["value"], dtype=float)
+                    ax.plot(d, val_h, "-", lw=0.8, color=colors[k],
                             label=f"Adam from {d[0]:.1f} mm")  # fmt: skip
+                    wide = np.array(h["sigma"]) > rec_sigma * (1 + 1e-9)
+                    ax.plot(d[wide], val_h[wide], "o", ms=3, mfc="none", color=colors[k])
+                    ax.plot(d[~wide], val_h[~wide], "o", ms=3, color=colors[k])
                     ax.plot(run["final"][0] * 1e3, run["final_value"], "*", ms=12,
                             color=colors[k], mec="k")  # fmt: skip
                 ax.axvline(
@@ -268,7 +330,10 @@ def figure(records, path):
                 fig.colorbar(cs, ax=ax, label=f"smoothed {OBJECTIVES[name]}")
                 for k, run in enumerate(o["runs"]):
                     d = np.array(run["history"]["design"]) * 1e3
-                    ax.plot(d[:, 0], d[:, 1], "o-", ms=3, lw=1, color=colors[k], mec="w")
+                    wide = np.array(run["history"]["sigma"]) > rec_sigma * (1 + 1e-9)
+                    ax.plot(d[:, 0], d[:, 1], "-", lw=1, color=colors[k])
+                    ax.plot(d[wide, 0], d[wide, 1], "o", ms=3, mfc="none", color=colors[k])
+                    ax.plot(d[~wide, 0], d[~wide, 1], "o", ms=3, color=colors[k], mec="w")
                     ax.plot(
                         *(np.array(run["final"]) * 1e3),
                         "*",
@@ -294,7 +359,10 @@ def figure(records, path):
                 f"optimizer {n_opt} runs/start",
                 fontsize=9,
             )
-    fig.suptitle("3 granules, F0 = 5 kN: smoothed objective (grid) and Adam paths")
+    fig.suptitle(
+        f"3 granules, F0 = 5 kN: smoothed objective (grid, sigma = {rec_sigma:g}) and "
+        "Adam paths (open: continuation steps at a wider sigma)"
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -318,7 +386,7 @@ def main(argv=None):
         partial = {"settings": cfg, "studies": records}
         (out / "optimize_clearance.partial.json").write_text(json.dumps(partial, indent=1))
     checks = tolerance_check(cfg, run_kw, log) if cfg["tol_check"] else {}
-    figure(records, fig_path)
+    figure(records, fig_path, cfg["sigma"])
     result = {
         "settings": {k: v for k, v in cfg.items()},
         "studies": records,

@@ -117,6 +117,47 @@ def test_history_round_trip(monkeypatch, tmp_path):
     json.loads(path.read_text())  # strict JSON: no NaN literals
 
 
+def test_sigma_schedule_is_used_and_recorded(monkeypatch, tmp_path):
+    # f = (theta - t0)^2: a pair's mean is (theta - t0)^2 + sigma^2 eps^2, so each
+    # step's value reveals the sigma its runs used.
+    t0 = np.log(1e-3)
+    _analytic(monkeypatch, lambda th: (th[:, 0] - t0) ** 2)
+    sched = [0.4, 0.2, 0.1, 0.05]
+    kw = dict(steps=4, pairs=3, seed=5, sigma=0.05, bounds=[(1e-4, 1e-2)], progress=False)
+    h = pidjax.optimize_container(1, sigma_schedule=sched, out=tmp_path / "h.json", **kw)
+    np.testing.assert_array_equal(h.sigma, sched)
+    assert h.settings["sigma"] == 0.05 and h.settings["sigma_schedule"] == sched
+    for k, s in enumerate(sched):
+        eps = _optimize._normals((5, k), (3, 1))[:, 0]
+        expect = np.mean((np.log(h.design[k, 0]) - t0) ** 2 + s**2 * eps**2)
+        assert h.value[k] == pytest.approx(expect, rel=1e-12)
+    # A callable gives the same history; the saved file keeps the per-step sigma.
+    h2 = pidjax.optimize_container(1, sigma_schedule=lambda k: sched[k], **kw)
+    np.testing.assert_array_equal(h2.design, h.design)
+    np.testing.assert_array_equal(
+        pidjax.DesignHistory.load(tmp_path / "h.json").sigma, sched
+    )
+    # Without a schedule every step uses sigma; a history saved before the field
+    # existed loads with sigma None.
+    h3 = pidjax.optimize_container(1, **kw)
+    np.testing.assert_array_equal(h3.sigma, [0.05] * 4)
+    assert h3.settings["sigma_schedule"] is None
+    d = h3.to_dict()
+    del d["sigma"]
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    assert pidjax.DesignHistory.load(tmp_path / "old.json").sigma is None
+
+
+@pytest.mark.parametrize(
+    "sched",
+    [[0.3, 0.2], [0.3, 0.2, 0.0], [0.3, 1.5, 0.1], [0.3, float("nan"), 0.1], "0.3",
+     ["a", "b", "c"], lambda k: -1.0],
+)  # fmt: skip
+def test_bad_sigma_schedule(sched):
+    with pytest.raises(ValueError, match="sigma_schedule"):
+        pidjax.optimize_container(1, steps=3, sigma_schedule=sched, progress=False)
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [
