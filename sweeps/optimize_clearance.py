@@ -24,10 +24,11 @@ as 1 / sigma) and flattens the secondary maxima and flat regions where
 constant-sigma starts stalled (docs/design.md).
 
 The optimizer seeds (`seed0` + start index) are held out: the settings were
-chosen in development runs with seeds 7-9 and 17-19 on the same grid.
+chosen in development runs with seeds 7-9, 17-19, 57-59 and 67-69.
 
-python sweeps/optimize_clearance.py            # full study (~15 min, 2 cores)
+python sweeps/optimize_clearance.py            # full study (~6 min, 2 shared cores)
 python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
+python sweeps/optimize_clearance.py --seed0 37 --out DIR  # a replicate, other seeds
 
 Writes docs/figures/optimize_clearance.png and docs/optimize_clearance.json
 (or --out DIR), and prints a JSON summary.
@@ -77,7 +78,7 @@ FULL = dict(
     # geometric decay to sigma by the `decay_end` fraction, sigma after that.
     # d0: 0.3 -> 0.15 over steps 0-12, steps 12-23 at 0.15; (d0, dv): 0.5 up to
     # step 7, -> 0.15 by step 14, steps 14-17 at 0.15 (docs/design.md: chosen on
-    # development runs with seeds 7-9 and 17-19).
+    # development runs with seeds 7-9, 17-19, 57-59 and 67-69).
     sigma_start1=0.3,
     hold1=0.0,
     decay_end1=0.5,
@@ -372,8 +373,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="tiny, fast version (tests)")
     ap.add_argument("--out", default=None, help="output directory (default docs/)")
+    ap.add_argument(
+        "--seed0", type=int, default=None,
+        help="first optimizer seed (default 27; a replicate of the study with others)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     cfg = SMOKE if args.smoke else FULL
+    if args.seed0 is not None:
+        cfg = dict(cfg, seed0=args.seed0)
     out = Path(args.out) if args.out else ROOT / "docs"
     fig_path = (out if args.out else out / "figures") / "optimize_clearance.png"
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731

@@ -270,17 +270,20 @@ def test_cli_optimize(tmp_path, capsys):
 def test_design_study_script_smoke(tmp_path):
     res = subprocess.run(
         [sys.executable, str(ROOT / "sweeps" / "optimize_clearance.py"), "--smoke",
-         "--out", str(tmp_path)],
+         "--out", str(tmp_path), "--seed0", "3"],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     assert summary["failed_runs"] == 0
     rec = json.loads((tmp_path / "optimize_clearance.json").read_text())
+    assert rec["settings"]["seed0"] == 3
     for study in rec["studies"]:
         for o in study["objectives"].values():
             for run in o["runs"]:  # runs counted: steps x 2 pairs
                 assert run["simulations"] == len(run["history"]["value"]) * 2 * 2
+                assert run["history"]["sigma"][0] > rec["settings"]["sigma"]  # continuation
+                assert run["history"]["settings"]["seed"] in (3, 4, 5)  # --seed0 3
     assert (tmp_path / "optimize_clearance.png").stat().st_size > 10_000
 
 
