@@ -123,7 +123,24 @@ def friction_magnitude(
     tangent is minus this value times the tangent; its dissipated power is
     `friction_magnitude * slip` >= 0.
     """
-    return mu * jnp.abs(N) * jnp.tanh(k_s * slip)
+    return mu * jnp.abs(N) * _tanh(k_s * slip)
+
+
+def _tanh(x: Array) -> Array:
+    """`tanh(x)` as `1 - 2 / (exp(2 x) + 1)` [-], to within 4e-16 absolute.
+
+    On CPU `jnp.tanh` in float64 costs twice an `exp` (0.15 vs 0.075 us for
+    the 15 candidate contacts of 3 granules), and the vector field of a 2D
+    scene evaluates it for every candidate at every stage. The form loses
+    relative accuracy below |x| ~ 1e-8, not absolute: the friction force is
+    off by at most 4e-16 of `mu |N|`, and the ledger stays exact, since the
+    dissipated power is computed from the same force. Evaluated on |x|, so
+    it is exactly odd (a mirrored slip gives the mirrored force, bit for bit),
+    and clipped at |x| = 20, where tanh is 1 to float64 precision, so exp
+    cannot overflow.
+    """
+    t = 1.0 - 2.0 / (jnp.exp(2.0 * jnp.minimum(jnp.abs(x), 20.0)) + 1.0)
+    return jnp.where(x < 0, -t, t)
 
 
 def hertz_contact_time(m_eff, R_eff, E_eff, v) -> Array:

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
-from ._contact import hertz_contact_time
+from ._contact import HERTZ_TIME, hertz_contact_time
 
 
 def _max_scaled(err, scales):
@@ -118,8 +118,16 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         return t0 + dt0, state
 
     def _contact_time(self, speed):
+        """Hertz contact time [s] of every candidate at closing speed `speed`
+        [m/s] (floored), `speed` of shape (..., candidates).
+
+        `hertz_contact_time` as `unit * v^(-1/5)`, with the power as one exp
+        and one log: `**` was half the cost of this controller (3 granules:
+        0.9 of 1.7 us per step attempt).
+        """
+        unit = HERTZ_TIME * (self.m_eff**2 / (self.R_eff * self.E_eff**2)) ** 0.2
         speed = jnp.maximum(speed, self.speed_floor)
-        return hertz_contact_time(self.m_eff, self.R_eff, self.E_eff, speed)
+        return unit * jnp.exp(-0.2 * jnp.log(speed))
 
     def adapt_step_size(
         self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
@@ -134,6 +142,11 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         finite = jnp.isfinite(err)
         keep_err = finite & (err <= 1.0)
         inv = jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0)
+        # Order-5 exponents for every solver: the delta^(1/4) damping term
+        # caps the order the steps see in contact, and with Dopri8's own order
+        # (8) its runs took 20-40 % more attempts at the same tolerance (1
+        # granule 10 s tol 1e-9: 22 409 vs 16 158; 3 granules 2 s tol 1e-10:
+        # 24 389 vs 21 252), each residual within 2.5x of the other.
         order = 5.0
         factor = self.safety * inv ** ((self.pcoeff + self.icoeff) / order)
         factor = factor * prev_inv ** (-self.pcoeff / order)
@@ -200,11 +213,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         resting = (jnp.abs(gn) < self.overlap_floor) & (
             jnp.abs(rn) * dt < self.overlap_floor
         )
-        a = jnp.where(
-            sane,
-            model.gap_acceleration_bound(y0, y1, h),
-            model.gap_acceleration_bound(y0, y0, h),
-        )
+        y_acc = jtu.tree_map(lambda a, b: jnp.where(sane, a, b), y1, y0)
+        a = model.gap_acceleration_bound(y0, y_acc, h)
         s = jnp.zeros_like(dt)
         g, w = gn, -rn
         for _ in range(self.marches):
@@ -222,7 +232,10 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # is set by the wall turning round, at least 2 w / a. The entry step
         # stays below half of that, so no contact fits inside one step.
         grazing = w / jnp.where(a > 0, a, 1.0)
-        entry = kappa_in * self._contact_time(w)
+        # The contact times at the march's end speed (entries) and at the
+        # present normal speed (exits, closing contacts), in one evaluation.
+        tc_w, tc_n = self._contact_time(jnp.stack([w, jnp.abs(rn)]))
+        entry = kappa_in * tc_w
         entry = jnp.where(a > 0, jnp.minimum(entry, jnp.maximum(grazing, 0.0)), entry)
         clip_on = jnp.where(t_onset <= entry, t_onset + entry, t_onset)
         # Exits: the same delta^(1/4) singularity. Approach the predicted exit
@@ -232,10 +245,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         accel = jnp.maximum((r1 - r0) / h, 0.0)  # separation accelerates
         root = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * gn, 0.0))
         tau = -2.0 * gn / jnp.where(separating & (root > 0), root, 1.0)
-        cross_ok = tau <= kappa_out * self._contact_time(rn)
-        clip_off = jnp.where(
-            cross_ok, tau + kappa_out * self._contact_time(rn), self.exit_fraction * tau
-        )
+        cross_ok = tau <= kappa_out * tc_n
+        clip_off = jnp.where(cross_ok, tau + kappa_out * tc_n, self.exit_fraction * tau)
         clip = jnp.minimum(
             jnp.where(is_open & ~resting, clip_on, jnp.inf),
             jnp.where(separating, clip_off, jnp.inf),
@@ -244,7 +255,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # `contact_fraction` of the contact time: the PI controller's memory of
         # a force-free previous step must not carry a long step into one.
         closing_in = (~is_open) & (rn < 0) & ~resting
-        clip_in = self.contact_fraction * self._contact_time(-rn)
+        clip_in = self.contact_fraction * tc_n
         clip = jnp.minimum(clip, jnp.where(closing_in, clip_in, jnp.inf))
         dt = jnp.minimum(dt, jnp.min(clip, initial=jnp.inf))
 

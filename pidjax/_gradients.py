@@ -26,9 +26,10 @@ Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
 top granule reaches the ceiling. Not yet: in 2D the friction force keeps
 the full Eq. 2 normal force (its Jacobian still carries `mu tanh(k_s slip)
-delta^(-3/4)`), and resting touches (overlaps below the controller's floor,
-left to error control) open inside steps; with ceiling contacts (dv = 1 mm,
-12 impacts) the derivatives were off by 0.3-2 % (docs/gradients.md).
+delta^(-3/4)`); with ceiling contacts (dv = 1 mm, 12 impacts) the
+derivatives were off by 0.3-2 %, and a single 2D granule hitting walls and
+ceiling (no resting touch) by 1e-4 .. 2e-2, mostly in r_ps, which agrees to
+1e-7 without friction (docs/gradients.md).
 
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.

@@ -1,11 +1,13 @@
 """Benchmark of one core run: 1 granule, Config 1, F0 = 5 kN, 10 s.
 
 Prints the compile time, the median wall time of repeated runs after
-compilation, accepted/rejected steps, impacts, steps per impact and the energy
-residual, at the default tolerance and at the tight one.
+compilation, accepted/rejected steps, impacts, steps per impact, the cost per
+step attempt and the energy residual, at the default tolerance and at tighter
+ones.
 
     python sweeps/bench_core.py            # 5 repeats
     python sweeps/bench_core.py --smoke    # 1 repeat, 1 s horizon
+    python sweeps/bench_core.py --granules 3 --t-end 2   # the 2D stack (Table 4)
 """
 
 import argparse
@@ -49,11 +51,19 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--granules", type=int, default=1, choices=(1, 3, 5, 8),
+        help="paper scene: 1 granule (1D) or the 2D stacks of 3, 5, 8 (default 1)",
+    )  # fmt: skip
+    ap.add_argument("--t-end", type=float, default=10.0, help="horizon [s] (default 10)")
     args = ap.parse_args()
-    t_end = 1.0 if args.smoke else 10.0
+    t_end = 1.0 if args.smoke else args.t_end
     repeats = 1 if args.smoke else args.repeats
-    scene = pidjax.paper_scene(1, 1)
-    print(f"jax {jax.__version__}, 1 granule Config 1, F0 = 5e3 N, t_end = {t_end} s")
+    scene = pidjax.paper_scene(args.granules, 1)
+    print(
+        f"jax {jax.__version__}, {args.granules} granule(s) Config 1, F0 = 5e3 N, "
+        f"t_end = {t_end} s"
+    )
     for kw in (dict(tol=1e-9), dict(tol=1e-10), dict(tol=1e-11), dict(tol=1e-9, fs=10.0)):
         r = bench(scene, F0=5e3, t_end=t_end, repeats=repeats, **kw)
         print(kw, "  ".join(f"{k}={v:.4g}" for k, v in r.items()), flush=True)

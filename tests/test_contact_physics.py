@@ -261,3 +261,42 @@ def test_sampled_overlap_never_exceeds_hertz(solver):
         M1, R1 / 2, float(sol.stats.max_impact_speed)
     )
     assert np.all(x - R1 > z - 1e-4) and np.all(x + R1 < z + 2 * R1 + 0.8e-3 + 1e-4)
+
+
+def test_friction_tanh_matches_numpy_and_its_derivative():
+    # The friction law's tanh is evaluated through exp (pidjax._contact._tanh):
+    # it must equal tanh to float64 round-off in absolute terms, with its
+    # derivative 1 - tanh^2, from deep stick (|x| ~ 1e-12) to saturation.
+    import jax
+    import jax.numpy as jnp
+
+    from pidjax._contact import _tanh
+
+    x = np.concatenate([np.geomspace(1e-12, 40.0, 3000), [0.0]])
+    x = np.concatenate([x, -x])
+    assert np.max(np.abs(np.asarray(_tanh(jnp.asarray(x))) - np.tanh(x))) < 5e-16
+    d = np.asarray(jax.vmap(jax.grad(_tanh))(jnp.asarray(x)))
+    assert np.max(np.abs(d - (1.0 - np.tanh(x) ** 2))) < 5e-16
+    # Odd, so the friction force reverses exactly with the slip.
+    assert np.array_equal(
+        np.asarray(_tanh(jnp.asarray(-x))), -np.asarray(_tanh(jnp.asarray(x)))
+    )
+
+
+def test_controller_contact_time_is_hertz():
+    # The controller's contact times (exp/log form, batched) against the
+    # closed-form Hertz time, for every candidate of a 2D stack.
+    import jax.numpy as jnp
+
+    from pidjax._dynamics import FlatModel, HalfSineShock, make_model
+    from pidjax._integrate import _make_controller
+
+    model = make_model(pidjax.paper_scene(3, 1), HalfSineShock(F0=5e3, t0=1e-3))
+    flat, _ = FlatModel.build(model)
+    ctrl = _make_controller(model, flat, 1e-9, 1e-3, 0.02, 1e-14)
+    m_eff, R_eff, E_eff = model.contact_constants()
+    v = jnp.geomspace(1e-3, 10.0, m_eff.size)
+    got = np.asarray(ctrl._contact_time(jnp.stack([v, v[::-1]])))
+    for row, speeds in zip(got, (v, v[::-1])):
+        want = np.asarray(pidjax.hertz_contact_time(m_eff, R_eff, E_eff, speeds))
+        np.testing.assert_allclose(row, want, rtol=1e-13)

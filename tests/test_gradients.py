@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.integrate
@@ -180,8 +181,14 @@ P3 = {"d0": 7e-3, "dv": 11.4e-3, "mu": 0.099}
 M3 = ("r_pid", "r_ps")
 
 
+# tol 1e-11, as for 1 granule: at 1e-10 the central differences themselves moved
+# by 1.2e-4 (d r_pid / d mu) when a change of round-off moved the step grid,
+# while the pathwise value moved by 6e-6.
+TOL3 = 1e-11
+
+
 def grad3(params, t_end=0.05):
-    return pidjax.measure_grad(scene3, params, F0=5e3, t_end=t_end, measures=M3, tol=1e-10)
+    return pidjax.measure_grad(scene3, params, F0=5e3, t_end=t_end, measures=M3, tol=TOL3)
 
 
 @pytest.mark.slow
@@ -200,10 +207,10 @@ def test_stack_matches_central_differences_2d(name):
 @pytest.mark.xfail(
     strict=True,
     reason="top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): the "
-    "pathwise d/d dv is off by 2 % (r_pid) / 0.5 % (r_ps), steadily over the FD "
-    "steps; suspected: touches in the stack below the controller's overlap floor "
-    "open inside steps (no event tracking), and the friction law keeps the "
-    "delta^(-3/4) damping Jacobian; fix: track those touches as events",
+    "pathwise d r_pid / d dv is off by 1.4 % (tol 1e-11; 2 % at 1e-10, r_ps 0.5 %), "
+    "steadily over the FD steps; the single-granule test below shows the same bias "
+    "without a stack, so the suspect is the friction law keeping the delta^(-3/4) "
+    "damping Jacobian rather than resting touches",
 )
 def test_dv_with_ceiling_contact_matches_central_differences_2d():
     p = {**P3, "dv": 1e-3}
@@ -212,6 +219,44 @@ def test_dv_with_ceiling_contact_matches_central_differences_2d():
     fd = central_fd(lambda q: grad3(q, t_end=0.02).values, p, "dv", M3, HALVING)
     for m, (est, _) in fd.items():
         assert abs(float(g.grads[m]["dv"]) - est) <= REL * abs(est), (m, est)
+
+
+R_G, M_G = 0.023, 0.4  # radius [m] and mass [kg] of one paper granule
+P2D = {"d0": 2e-3, "dv": 3e-3, "mu": 0.099}
+
+
+def scene1_2d(d0, dv, mu):
+    # One granule in a 2D box, 1 mm above the floor, moving up at 0.3 m/s:
+    # within 0.05 s it meets the ceiling (clearance dv + 1 mm) and the side
+    # walls (d0 each side) driven by the shock; no stack, no resting touch.
+    size = (2 * R_G + 2 * d0, 2 * R_G + dv + 1e-3)
+    return pidjax.custom_scene(
+        jnp.array([[R_G + d0, R_G + 1e-3]]), R_G, M_G, size,
+        velocities=jnp.array([[0.0, 0.3]]), spins=jnp.array([0.0]), mu=mu,
+    )  # fmt: skip
+
+
+def grad1_2d(params):
+    return pidjax.measure_grad(scene1_2d, params, F0=5e3, t_end=T1, measures=M3, tol=TOL3)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="2D wall impacts with friction: one granule, 4 impacts, 0.05 s, tol 1e-11: "
+    "d r_pid / d d0 6e-4 and d r_pid / d dv 1.2e-3 off central differences (d r_ps "
+    "0.6-1.8 % at tol 1e-10 and 1e-12); with mu = 0, d r_ps / d d0 agrees to 1e-7. "
+    "No resting touch here, so the suspect is the friction force, which keeps the "
+    "damping part of the normal force (Jacobian mu tanh(k_s slip) delta^(-3/4))",
+)
+@pytest.mark.parametrize("name", ["d0", "dv"])
+def test_single_granule_2d_matches_central_differences(name):
+    g = grad1_2d(P2D)
+    assert bool(g.ok) and int(g.impacts) >= 3
+    fd = central_fd(lambda q: grad1_2d(q).values, P2D, name, M3, HALVING[:10])
+    for m, (est, spread) in fd.items():
+        assert spread < REL, (m, est, spread)
+        assert abs(float(g.grads[m][name]) - est) <= REL * abs(est), (m, est)
 
 
 @pytest.mark.slow
