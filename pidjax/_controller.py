@@ -142,11 +142,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         finite = jnp.isfinite(err)
         keep_err = finite & (err <= 1.0)
         inv = jnp.where(finite, 1.0 / jnp.maximum(err, 1e-10), 0.0)
-        # Order-5 exponents for every solver: the delta^(1/4) damping term
-        # caps the order the steps see in contact, and with Dopri8's own order
-        # (8) its runs took 20-40 % more attempts at the same tolerance (1
-        # granule 10 s tol 1e-9: 22 409 vs 16 158; 3 granules 2 s tol 1e-10:
-        # 24 389 vs 21 252), each residual within 2.5x of the other.
+        # Order-5 exponents for every solver, Dopri8 included: with its own
+        # order (8) it took 20-40 % more attempts at the same tolerance for a
+        # 2-4x smaller residual, and the same work at matched residual (1
+        # granule 10 s, residual ~1.2e-10: 22 409 attempts at tol 1e-9 vs
+        # 21 786 at 1e-10 with order 5; ad-hoc runs); the delta^(1/4) damping
+        # term caps the order the steps see in contact anyway.
         order = 5.0
         factor = self.safety * inv ** ((self.pcoeff + self.icoeff) / order)
         factor = factor * prev_inv ** (-self.pcoeff / order)
