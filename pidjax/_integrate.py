@@ -1,9 +1,9 @@
 """`simulate`: integrate a scene's response to a shock with diffrax.
 
 Default solver: `LawsonDopri5` (exact free flight, see `pidjax._solver`) with
-the `ContactAwareController`. The classic diffrax solvers Dopri5, Tsit5 and
-Dopri8 are offered on the full vector field, with the same controller, as
-baselines.
+the `ContactAwareController`; `LawsonDopri8` ("lawson8") is its 8th-order
+sibling. The classic diffrax solvers Dopri5, Tsit5 and Dopri8 are offered on
+the full vector field, with the same controller, as baselines.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
 from ._energy import Ledger, balance_residual, ledger_from_states
 from ._scene import OVERLAP_TOL, Scene1D, Scene2D
-from ._solver import LawsonDopri5
+from ._solver import LawsonDopri5, LawsonDopri8
 
-SOLVERS = ("lawson5", "dopri5", "tsit5", "dopri8")
+SOLVERS = ("lawson5", "lawson8", "dopri5", "tsit5", "dopri8")
 
 # Result code of a batched lane (`run_lanes`) whose traced inputs are invalid
 # (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6).
@@ -129,8 +129,9 @@ def result_name(result) -> str:
 
 
 def _make_solver(name: str):
-    if name == "lawson5":
-        return LawsonDopri5(), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+    if name in ("lawson5", "lawson8"):
+        solver = LawsonDopri5() if name == "lawson5" else LawsonDopri8()
+        return solver, diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
     return classic[name](), full
@@ -468,8 +469,10 @@ def simulate(
         tol: tolerance on the nondimensional local error (positions against the
             largest Hertz overlap, velocities against the post-shock PS
             velocity, energies against the input energy scale) [-].
-        solver: "lawson5" (default: exact free flight), or the diffrax
-            baselines "dopri5", "tsit5", "dopri8" on the full vector field.
+        solver: "lawson5" (default: exact free flight, Dormand-Prince 5(4)),
+            "lawson8" (exact free flight, Dormand-Prince 8(7): fewer steps in
+            long 2D contacts at tight tolerances), or the diffrax baselines
+            "dopri5", "tsit5", "dopri8" on the full vector field.
         entry_fraction: first step into a contact, as a fraction of the Hertz
             contact time at the closing speed [-].
         dtmin: smallest step [s]; a run that needs a smaller one fails with

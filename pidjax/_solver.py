@@ -1,4 +1,4 @@
-"""Lawson Dormand-Prince 5(4): an exponential RK solver that flies free exactly.
+"""Lawson Dormand-Prince 5(4) and 8(7): exponential RK solvers that fly free exactly.
 
 Between impacts the PS is a damped linear oscillator and every granule moves
 uniformly, so the flow of the free part `L y` of the vector field is known in
@@ -8,11 +8,13 @@ frame carried by that flow: with `c(tau) = Phi_{-tau} y(t_n + tau)`,
 
     c' = Phi_{-tau} g(t_n + tau, Phi_tau c),
 
-solved over each step by the Dormand-Prince 5(4) tableau, then mapped back by
-`Phi_h`. In free flight `g = 0`, the stages vanish, the error estimate is
-exactly zero and the step is limited only by the contact-aware controller.
-The dense output is Dopri5's fourth-order polynomial in the moving frame, mapped
-by the exact flow, so it too is exact in free flight.
+solved over each step by an embedded Runge-Kutta pair (`LawsonDopri5`: the
+Dormand-Prince 5(4) tableau; `LawsonDopri8`: diffrax's Dormand-Prince 8(7)),
+then mapped back by `Phi_h`. In free flight `g = 0`, the stages vanish, the
+error estimate is exactly zero and the step is limited only by the
+contact-aware controller. The dense output is the pair's own interpolant in
+the moving frame (Dopri5's quartic; Dopri8's 8th-order polynomial), mapped by
+the exact flow, so it too is exact in free flight.
 
 The vector field term passed to `diffeqsolve` is the interaction `g`; `args`
 is the `FlatModel`, which supplies the exact flow.
@@ -107,19 +109,22 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
         return self.flow(c, t0 - self.t0)
 
 
-class LawsonDopri5(diffrax.AbstractAdaptiveSolver):
-    """Lawson (integrating-factor) Dormand-Prince 5(4) for `y' = L y + g(t, y)`.
+class _LawsonRK(diffrax.AbstractAdaptiveSolver):
+    """A Lawson (integrating-factor) embedded Runge-Kutta pair, FSAL.
 
-    `L y` is the free flight of the PS + PID, integrated exactly; the term
-    given to `diffeqsolve` must be `ODETerm(g)` with `args` the model. FSAL:
-    the interaction at the end of an accepted step is reused.
+    The step of the module docstring for any explicit tableau whose last stage
+    sits at c = 1 with the solution's weights (first same as last): the
+    stages between the first and that last one (`_rows`, `_c`), the
+    solution's weights `_b` and the error estimate's `_b_err` (over every
+    stage, the FSAL one included). Subclasses give the tableau, the order and
+    the dense output.
     """
 
     term_structure: ClassVar = diffrax.ODETerm
-    interpolation_cls: ClassVar[Callable[..., LawsonInterpolation]] = LawsonInterpolation
-
-    def order(self, terms):
-        return 5
+    _rows: ClassVar[tuple]
+    _c: ClassVar[tuple]
+    _b: ClassVar[tuple]
+    _b_err: ClassVar[tuple]
 
     def init(self, terms, t0, t1, y0, args):
         return terms.vf(t0, y0, args)
@@ -130,18 +135,84 @@ class LawsonDopri5(diffrax.AbstractAdaptiveSolver):
         g = lambda t, y: terms.vf(t, y, args)  # noqa: E731
         g0 = jax.lax.cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
         ks = [g0]
-        for a_row, c in zip(_A[1:], _C[1:]):
+        for a_row, c in zip(self._rows, self._c):
             stage = flow(_lincomb(y0, h, a_row, ks), c * h)
             ks.append(flow(g(t0 + c * h, stage), -c * h))
-        c1 = _lincomb(y0, h, _B, ks)
+        c1 = _lincomb(y0, h, self._b, ks)
         y1 = flow(c1, h)
         g1 = g(t1, y1)
         ks.append(flow(g1, -h))
         zero = jtu.tree_map(jnp.zeros_like, y0)
-        err = flow(_lincomb(zero, h, _B_ERR, ks), h)
+        err = flow(_lincomb(zero, h, self._b_err, ks), h)
         k = jtu.tree_map(lambda *kl: h * jnp.stack(kl), *ks)
         dense_info = dict(y0=y0, y1=c1, k=k, flow=args.flow)
         return y1, err, dense_info, g1, diffrax.RESULTS.successful
 
     def func(self, terms, t0, y0, args):
         return args.vector_field(t0, y0)
+
+
+class LawsonDopri5(_LawsonRK):
+    """Lawson (integrating-factor) Dormand-Prince 5(4) for `y' = L y + g(t, y)`.
+
+    `L y` is the free flight of the PS + PID, integrated exactly; the term
+    given to `diffeqsolve` must be `ODETerm(g)` with `args` the model. FSAL:
+    the interaction at the end of an accepted step is reused.
+    """
+
+    interpolation_cls: ClassVar[Callable[..., LawsonInterpolation]] = LawsonInterpolation
+    _rows: ClassVar[tuple] = _A[1:]
+    _c: ClassVar[tuple] = _C[1:]
+    _b: ClassVar[tuple] = _B
+    _b_err: ClassVar[tuple] = _B_ERR
+
+    def order(self, terms):
+        return 5
+
+
+# Dormand-Prince 8(7), diffrax's tableau (13 stages and the FSAL one).
+_T8 = diffrax.Dopri8.tableau
+_A8 = tuple(tuple(float(v) for v in row) for row in _T8.a_lower)
+_C8 = tuple(float(v) for v in _T8.c)
+assert np.allclose(_A8[-1], _T8.b_sol[:-1]) and _C8[-1] == 1.0  # FSAL
+
+
+class LawsonInterpolation8(diffrax.AbstractLocalInterpolation):
+    """Dense output of `LawsonDopri8`: diffrax's 8th-order Dopri8 interpolant
+    (Bogacki-Shampine) of the moving-frame solution, mapped by the exact flow."""
+
+    t0: jax.Array
+    t1: jax.Array
+    inner: diffrax.AbstractLocalInterpolation
+    flow: object  # the exact free flow, `FreeFlow`
+
+    def __init__(self, *, t0, t1, y0, y1, k, flow):
+        self.t0 = t0
+        self.t1 = t1
+        self.inner = diffrax.Dopri8.interpolation_cls(t0=t0, t1=t1, y0=y0, y1=y1, k=k)
+        self.flow = flow
+
+    def evaluate(self, t0, t1=None, left=True):
+        del left
+        if t1 is not None:
+            return jtu.tree_map(lambda a, b: b - a, self.evaluate(t0), self.evaluate(t1))
+        return self.flow(self.inner.evaluate(t0), t0 - self.t0)
+
+
+class LawsonDopri8(_LawsonRK):
+    """Lawson Dormand-Prince 8(7): `LawsonDopri5`'s exact free flight with an
+    8th-order pair inside contacts.
+
+    In a 2D scene most steps lie inside long contacts (3 granules: 93 % of the
+    accepted steps at tol 1e-11), where the order pays; 13 interaction
+    evaluations per step against 6. Same term and args as `LawsonDopri5`.
+    """
+
+    interpolation_cls: ClassVar[Callable[..., LawsonInterpolation8]] = LawsonInterpolation8
+    _rows: ClassVar[tuple] = _A8[:-1]
+    _c: ClassVar[tuple] = _C8[:-1]
+    _b: ClassVar[tuple] = tuple(float(v) for v in _T8.b_sol)
+    _b_err: ClassVar[tuple] = tuple(float(v) for v in _T8.b_error)
+
+    def order(self, terms):
+        return 8

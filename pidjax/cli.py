@@ -18,6 +18,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)  # float64 on CPU (see README)
 
+from ._integrate import SOLVERS  # noqa: E402  (the package is imported already)
+
 EXIT_CODES = """exit codes:
   0  success
   2  bad input: one line on stderr naming the argument and the value
@@ -122,7 +124,7 @@ def _add_run_options(p, *, many: bool) -> None:
     p.add_argument("--fs", type=float, default=2000.0, help="sampling rate [Hz]")
     p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
     p.add_argument(
-        "--solver", default="lawson5", choices=("lawson5", "dopri5", "tsit5", "dopri8"),
+        "--solver", default="lawson5", choices=SOLVERS,
         help="integrator",
     )  # fmt: skip
     p.add_argument(

@@ -2,8 +2,8 @@
 
 Methods:
 
-- pidjax `simulate` with solvers lawson5 (default), dopri5, tsit5, dopri8 at a
-  ladder of tolerances;
+- pidjax `simulate` with solvers lawson5 (default), lawson8, dopri5, tsit5,
+  dopri8 at a ladder of tolerances;
 - the paper's scheme (classical RK4, dt1 = 2e-5 s free flight, dt2 = 3e-8 s in
   contact, smooth switch; `sweeps/_baselines.py`, numba), at the paper's steps
   and a few scaled ones;
@@ -139,7 +139,7 @@ SMOKE_CASES = [
 FULL_SETTINGS = {
     "pidjax": {
         s: [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
-        for s in ("lawson5", "dopri5", "tsit5", "dopri8")
+        for s in ("lawson5", "lawson8", "dopri5", "tsit5", "dopri8")
     },
     # (dt1, dt2): the paper's, then coarser and finer by the same factor.
     "rk4": [(2e-5, 3e-7), (2e-5, 1e-7), (2e-5, 3e-8), (6.67e-6, 1e-8)],
@@ -735,6 +735,7 @@ def write_markdown(path, results, meta):
 
 STYLE = {
     "pidjax lawson5": ("C0", "o"),
+    "pidjax lawson8": ("C7", "h"),
     "pidjax dopri5": ("C1", "s"),
     "pidjax tsit5": ("C2", "^"),
     "pidjax dopri8": ("C3", "D"),

@@ -128,6 +128,21 @@ def test_half_sine_closed_form_matches_solve_ivp():
     assert np.max(np.abs(z - ref)) < 1e-10 * np.max(np.abs(ref))
 
 
+def test_lawson8_converges_to_lawson5_on_the_stack():
+    # The 8th-order Lawson pair against the default one at a tighter
+    # tolerance, on the 3-granule stack before chaos separates runs (0.1 s):
+    # the PS velocity agrees, and the residual falls with tol.
+    ref = paper_run(3, 1, t_end=0.1, tol=1e-12)
+    res = []
+    for tol in (1e-7, 1e-9, 1e-11):
+        sol = paper_run(3, 1, t_end=0.1, tol=tol, solver="lawson8")
+        assert bool(sol.ok) and int(sol.stats.impacts) >= 2
+        res.append(float(sol.energy_residual))
+    assert res[0] > res[1] > res[2] and res[2] < 1e-10, res
+    err = np.max(np.abs(sol.z_dot - ref.z_dot)) / np.max(np.abs(ref.z_dot))
+    assert err < 1e-7, err
+
+
 def test_no_impact_run_is_the_linear_response():
     d0 = 0.4e-3
     sol = paper_run(1, 1, F0=100.0, t_end=2.0)
