@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
-from ._contact import HERTZ_TIME, hertz_contact_time
+from ._contact import hertz_contact_time
 
 
 def _max_scaled(err, scales):
@@ -125,7 +125,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         and one log: `**` was half the cost of this controller (3 granules:
         0.9 of 1.7 us per step attempt).
         """
-        unit = HERTZ_TIME * (self.m_eff**2 / (self.R_eff * self.E_eff**2)) ** 0.2
+        unit = hertz_contact_time(self.m_eff, self.R_eff, self.E_eff, 1.0)
         speed = jnp.maximum(speed, self.speed_floor)
         return unit * jnp.exp(-0.2 * jnp.log(speed))
 

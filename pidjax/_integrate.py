@@ -129,9 +129,9 @@ def result_name(result) -> str:
 
 
 def _make_solver(name: str):
-    if name in ("lawson5", "lawson8"):
-        solver = LawsonDopri5() if name == "lawson5" else LawsonDopri8()
-        return solver, diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+    lawson = {"lawson5": LawsonDopri5, "lawson8": LawsonDopri8}
+    if name in lawson:  # exact free flight: the term is the interaction only
+        return lawson[name](), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
     return classic[name](), full

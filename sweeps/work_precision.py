@@ -137,10 +137,7 @@ SMOKE_CASES = [
 ]
 
 FULL_SETTINGS = {
-    "pidjax": {
-        s: [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
-        for s in ("lawson5", "lawson8", "dopri5", "tsit5", "dopri8")
-    },
+    "pidjax": {s: [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12] for s in pidjax.SOLVERS},
     # (dt1, dt2): the paper's, then coarser and finer by the same factor.
     "rk4": [(2e-5, 3e-7), (2e-5, 1e-7), (2e-5, 3e-8), (6.67e-6, 1e-8)],
     "scipy": {
