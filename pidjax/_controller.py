@@ -259,6 +259,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         clip_in = self.contact_fraction * tc_n
         clip = jnp.minimum(clip, jnp.where(closing_in, clip_in, jnp.inf))
         dt = jnp.minimum(dt, jnp.min(clip, initial=jnp.inf))
+        dt = _quantize(dt)
 
         # Rule 1: the end of the pulse is a step boundary.
         dt = jnp.where(tn < self.t_pulse, jnp.minimum(dt, self.t_pulse - tn), dt)
@@ -284,3 +285,18 @@ def _first_root(g, w, a):
     gap g closing at speed w, with |g''| <= a, can close [s]; inf if never."""
     root = w + jnp.sqrt(jnp.maximum(w**2 + 2.0 * a * g, 0.0))
     return jnp.where(root > 0, 2.0 * g / jnp.where(root > 0, root, 1.0), jnp.inf)
+
+
+def _quantize(dt):
+    """dt [s] rounded down to 24 significant bits.
+
+    Reverse mode recomputes the forward steps from checkpoints in a separately
+    compiled loop whose round-off differs from the forward pass's in the last
+    bits; the step grid must not follow it, or the recomputed steps are not
+    the steps taken, and the derivative is wrong (measured on 1 granule,
+    0.05 s: d r_ps / d d0 3e-4 .. 8 % off forward mode, d r_pid / d d0 up to
+    2.7x on a frozen grid with 4 checkpoints, depending on the number of
+    checkpoints; 4e-13 there with this rounding). Costs at most 6e-8 of a step.
+    """
+    q = jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(dt, 1e-300))) - 24.0)
+    return jnp.floor(dt / q) * q

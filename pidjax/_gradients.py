@@ -34,10 +34,12 @@ ceiling (no resting touch) by 1e-4 .. 2e-2, mostly in r_ps, which agrees to
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
 `mode="reverse"` (jax.grad / jacrev) uses diffrax's
-`RecursiveCheckpointAdjoint(checkpoints)`. Reverse mode is NOT verified:
-against forward mode (which matches central differences) d r_pid agreed
-to 1e-5 .. 1.4e-4 but d r_ps / d d0 was 3.4e-3 off (docs/gradients.md);
-prefer forward mode.
+`RecursiveCheckpointAdjoint(checkpoints)`, by default with one checkpoint per
+step attempt: with fewer, the backward pass recomputes runs of steps in its
+own compiled loop, and the step grid (rounded to 24 bits by the controller,
+so that last-bit round-off rarely moves it) must come out the same as the
+forward pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
+3.4e-3 before both measures, docs/gradients.md).
 Forward mode is the cheaper (docs/gradients.md: 1 granule, 10 s, 1.6x the
 forward run for 1 parameter, 2.8x for 3; reverse with diffrax's default
 checkpoints 24x).
@@ -511,6 +513,11 @@ def _solve_ad(
 
 
 MODES = ("forward", "reverse")
+# Default cap on reverse-mode checkpoints: covers 1 granule over 10 s (~23 000
+# attempts) and the 3-granule stack over 2 s (~20 000 - 50 000) at ~30 MiB
+# (1D); longer runs recompute between checkpoints, which the controller's
+# 24-bit step sizes keep on the forward grid (4 checkpoints: 6e-6, measured).
+MAX_CHECKPOINTS = 2**17
 
 
 def _adjoint(mode: str, checkpoints):
@@ -556,9 +563,16 @@ def simulate_ad(
         tol: nondimensional local error tolerance [-] (as `simulate`).
         mode: "forward" or "reverse".
         checkpoints: reverse mode only: checkpoints of
-            `diffrax.RecursiveCheckpointAdjoint` (None: log2(max_steps)-ish,
-            diffrax's default). Memory ~ checkpoints x state size.
-        max_steps: step budget (sets the reverse-mode checkpoint default).
+            `diffrax.RecursiveCheckpointAdjoint` (None: one per step attempt
+            up to `max_steps`, at most `MAX_CHECKPOINTS` = 2^17; memory ~ 230 B
+            per checkpoint for 1 granule, measured: 90 MiB for 400 000). With fewer
+            checkpoints than step attempts the backward pass recomputes
+            steps from the checkpoints in a separately compiled loop, whose
+            round-off can still move a step now and then: measured 6e-6 ..
+            3.3e-4 off forward mode in d r_ps / d d0 (1 granule, 0.05 s, 4
+            checkpoints or diffrax's default), against <= 7e-6 with one per
+            attempt (tests/test_gradients.py).
+        max_steps: step budget (and the reverse-mode checkpoint default).
         formulation: "impulse" (default: impulse-corrected velocities,
             `ImpulseFlatModel` / `ImpulseFlatModel2D`, bounded Jacobians at
             onset) or "standard" (the raw velocities, as `simulate`).
@@ -593,7 +607,9 @@ def simulate_ad(
         jnp.asarray(entry_fraction, dtype),
         jnp.asarray(dtmin, dtype),
         max_steps=max_steps,
-        adjoint=_adjoint(mode, checkpoints),
+        adjoint=_adjoint(
+            mode, min(max_steps, MAX_CHECKPOINTS) if checkpoints is None else checkpoints
+        ),
         formulation=formulation,
         track_events=track_events,
     )
@@ -723,9 +739,11 @@ def measure_grad(
         t_end: horizon [s].
         measures: metric keys, default every float metric
             (`DIFFERENTIABLE_MEASURES`).
-        mode: "forward" (jvp per parameter: best for 1-3 parameters; the
-            verified one) or "reverse" (one backward pass per measure,
-            checkpointed; not verified: see the module docstring).
+        mode: "forward" (jvp per parameter: best for 1-3 parameters;
+            checked against central differences) or "reverse" (one backward
+            pass per measure, one checkpoint per step attempt by default;
+            agrees with forward mode to the step grid's noise, see the
+            module docstring).
         **kw: passed to `simulate_ad`: tol, fs, checkpoints, max_steps,
             track_events, formulation, t0, envelope (to `metrics`).
 

@@ -31,9 +31,9 @@ def scene1(d0, E, alpha_n):
     return pidjax.paper_scene(1, 1, d0=d0, E=E, alpha_n=alpha_n)
 
 
-def grad1(params, mode="forward", measures=M1 + ("E_in",)):
+def grad1(params, mode="forward", measures=M1 + ("E_in",), **kw):
     return pidjax.measure_grad(
-        scene1, params, t_end=T1, measures=measures, tol=TOL, mode=mode
+        scene1, params, t_end=T1, measures=measures, tol=TOL, mode=mode, **kw
     )
 
 
@@ -133,18 +133,19 @@ def test_bad_arguments():
         pidjax.measure_grad(scene1, {"d0": 4e-4, "E": 2e11, "alpha_n": 6e-3}, t_end=T1)
 
 
+# Reverse mode against forward mode: the same numerical method differentiated
+# two ways. The two are separately compiled programs whose round-off differs,
+# and the adaptive grid follows it (1 granule: 1670 vs 1676 steps, r_pid
+# 2e-10 apart), so they agree to the grid's noise: measured <= 7e-6 (<= 1e-13
+# where the two grids came out identical). Before step sizes were rounded to
+# 24 bits and reverse mode got one checkpoint per step attempt, the backward
+# pass's recomputed steps were not the steps taken: d r_ps / d d0 was
+# 3e-4 .. 8 % off.
+REL_MODES = 5e-5
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="reverse mode is not verified: d r_ps / d d0 = -2842.5 (reverse) against "
-    "-2832.8 (forward, which matches central differences to 1e-5): 3.4e-3 off, while "
-    "d r_pid / d d0 agrees to 1.4e-5; cause not found yet (suspect: cotangents of "
-    "the event-time tangents of TangentController through the checkpointed loop)",
-)
 def test_reverse_equals_forward_1d(base1):
-    # Separately compiled programs round differently and the adaptive grid
-    # follows the rounding (values differ by ~1e-9 here): derivatives agree
-    # to the grid's noise, well below the 1e-4 of the FD checks.
     g = grad1(P1, mode="reverse")
     for m in M1 + ("E_in",):
         assert float(g.values[m]) == pytest.approx(float(base1.values[m]), rel=1e-8)
@@ -153,7 +154,25 @@ def test_reverse_equals_forward_1d(base1):
             if m == "E_in" and name != "F0":
                 assert r == f == 0.0
             else:
-                assert r == pytest.approx(f, rel=5e-4), (m, name)  # measured up to 1.4e-4
+                assert r == pytest.approx(f, rel=REL_MODES), (m, name)
+
+
+@pytest.mark.slow
+def test_reverse_with_few_checkpoints_equals_forward_1d():
+    # 4 checkpoints: the backward pass recomputes long runs of steps in its own
+    # compiled loop. On a frozen grid (no event tracking) these were 2.7x off
+    # (wrong sign) before step sizes were rounded to 24 bits, 4e-13 after.
+    def sf(d0):
+        return pidjax.paper_scene(1, 1, d0=d0)
+
+    kw = dict(t_end=T1, measures=("r_pid", "r_ps"), tol=TOL, track_events=False)
+    p = {"d0": P1["d0"], "F0": P1["F0"]}
+    f = pidjax.measure_grad(sf, p, mode="forward", **kw)
+    r = pidjax.measure_grad(sf, p, mode="reverse", checkpoints=4, **kw)
+    for m in kw["measures"]:
+        for name in p:
+            a, b = float(f.grads[m][name]), float(r.grads[m][name])
+            assert b == pytest.approx(a, rel=REL_MODES), (m, name)
 
 
 @pytest.mark.slow
@@ -201,6 +220,20 @@ def test_stack_matches_central_differences_2d(name):
     for m, (est, spread) in fd.items():
         assert spread < REL, (m, est, spread)
         assert abs(float(g.grads[m][name]) - est) <= REL * abs(est), (m, est)
+
+
+@pytest.mark.slow
+def test_reverse_equals_forward_2d():
+    # The stack of the test above, friction and rotation included.
+    f = grad3(P3)
+    r = pidjax.measure_grad(
+        scene3, P3, F0=5e3, t_end=0.05, measures=M3, tol=TOL3, mode="reverse"
+    )
+    for m in M3:
+        assert float(r.values[m]) == pytest.approx(float(f.values[m]), rel=1e-8)
+        for name in P3:
+            a, b = float(f.grads[m][name]), float(r.grads[m][name])
+            assert b == pytest.approx(a, rel=REL_MODES), (m, name)
 
 
 @pytest.mark.slow
