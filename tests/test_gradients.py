@@ -31,9 +31,9 @@ def scene1(d0, E, alpha_n):
     return pidjax.paper_scene(1, 1, d0=d0, E=E, alpha_n=alpha_n)
 
 
-def grad1(params, mode="forward", measures=M1 + ("E_in",), **kw):
+def grad1(params, mode="forward", measures=M1 + ("E_in",)):
     return pidjax.measure_grad(
-        scene1, params, t_end=T1, measures=measures, tol=TOL, mode=mode, **kw
+        scene1, params, t_end=T1, measures=measures, tol=TOL, mode=mode
     )
 
 
