@@ -514,9 +514,10 @@ def _solve_ad(
 
 MODES = ("forward", "reverse")
 # Default cap on reverse-mode checkpoints: covers 1 granule over 10 s (~23 000
-# attempts) and the 3-granule stack over 2 s (~20 000 - 50 000) at ~30 MiB
-# (1D); longer runs recompute between checkpoints, which the controller's
-# 24-bit step sizes keep on the forward grid (4 checkpoints: 6e-6, measured).
+# attempts) and the 3-granule stack over 2 s (~20 000 - 50 000); the buffers
+# take ~37 MiB in 1D and ~80 MiB in 2D (docs/gradients.md). Longer runs
+# recompute between checkpoints, which the controller's 24-bit step sizes
+# mostly keep on the forward grid (4 checkpoints: 6e-6 .. 3.3e-4, measured).
 MAX_CHECKPOINTS = 2**17
 
 
@@ -564,8 +565,8 @@ def simulate_ad(
         mode: "forward" or "reverse".
         checkpoints: reverse mode only: checkpoints of
             `diffrax.RecursiveCheckpointAdjoint` (None: one per step attempt
-            up to `max_steps`, at most `MAX_CHECKPOINTS` = 2^17; memory ~ 230 B
-            per checkpoint for 1 granule, measured: 90 MiB for 400 000). With fewer
+            up to `max_steps`, at most `MAX_CHECKPOINTS` = 2^17; memory ~ 280 B
+            per checkpoint for 1 granule, ~610 B for 3, measured). With fewer
             checkpoints than step attempts the backward pass recomputes
             steps from the checkpoints in a separately compiled loop, whose
             round-off can still move a step now and then: measured 6e-6 ..
