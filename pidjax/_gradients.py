@@ -14,7 +14,9 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
    multiplies tangents by ~1e15 (measured: d r_pid / d d0 = -6e19 /m against a
    finite difference of -5.8e4 /m, 1 granule, 5 kN, 0.1 s). Integrating
    `u = v - B Q / m` with `Q = (4/5) gamma delta^(5/4)` instead leaves every
-   Jacobian bounded; the solution is the same ODE solution.
+   Jacobian bounded; the solution is the same ODE solution. In 2D the
+   friction force's share of the damping, `mu tanh(k_s s) Q'`, goes into
+   impulses too.
 2. *Step ends that move with contact events* (`TangentController`). On a
    frozen grid a change of a parameter slides each onset through the stages
    of the step that opens the contact, and the derivative was wrong by 10 %
@@ -24,12 +26,11 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
 
 Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
-top granule reaches the ceiling. Not yet: in 2D the friction force keeps
-the full Eq. 2 normal force (its Jacobian still carries `mu tanh(k_s slip)
-delta^(-3/4)`); with ceiling contacts (dv = 1 mm, 12 impacts) the
-derivatives were off by 0.3-2 %, and a single 2D granule hitting walls and
-ceiling (no resting touch) by 1e-4 .. 2e-2, mostly in r_ps, which agrees to
-1e-7 without friction (docs/gradients.md).
+top granule reaches the ceiling; one 2D granule against walls and ceiling
+in dv (d r_ps / d d0 there is 1.3e-4 off: strict xfail); with the top
+granule of the stack against the ceiling, dv to 1.5e-4 (tested at 5e-4,
+the central differences' own noise there; 1.4e-2 before the friction
+impulses). docs/gradients.md has the tables.
 
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
@@ -65,7 +66,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax._adjoint import _inner_loop, _outer_loop
 
-from ._contact import _safe_pow, friction_magnitude, normal_force
+from ._contact import _safe_pow, normal_force
 from ._controller import ContactAwareController
 from ._dynamics import (
     FlatModel,
@@ -84,6 +85,9 @@ from ._solver import LawsonDopri5
 DIFFERENTIABLE_MEASURES = tuple(
     k for k in METRIC_KEYS if k not in ("steps", "rejected_steps", "impacts")
 )
+
+# Bound on the fold factor of the 2D friction impulses (`ImpulseFlatModel2D._inv_q_cap`).
+FOLD_MARGIN = 0.9
 
 
 class ForwardAdjoint(diffrax.AbstractAdjoint):
@@ -261,17 +265,39 @@ class ImpulseFlatModel(_ImpulseModel):
 
 
 class ImpulseFlatModel2D(_ImpulseModel):
-    """`ImpulseFlatModel` for 2D scenes (normal damping moved into impulses).
+    """`ImpulseFlatModel` for 2D scenes: normal damping *and* its share of
+    friction moved into impulses.
 
-    The state carries `u_i = v_i - I_i / m_i` with the damping impulses
-    `I_i = sum_c (-/+) Q_c n_c` (first/second body of contact c, `Q_c =
-    (4/5) gamma_c delta_c^(5/4)`) and `u_z = z' - R_z / m_ps` with `R_z` the
-    x-component of the side walls' impulses. `-D n = -d(Q n)/dt + Q n'`, so
-    `m_i u_i' = F_el + F_friction + sum_pairs (+/-) Q n'` (`n' = (d' - n (n .
-    d')) / r` for a pair, zero for a wall). Friction keeps the full normal
-    force of Eq. 2 (its Jacobian carries `mu tanh(k_s slip) delta^(-3/4)`).
-    Ledger: `P~ = P_ps - R_z z'`, `W~ = W_vis - sum Q delta'`; `to_physical`
-    maps back.
+    Eq. 2's friction `f = mu |N| tanh(k_s s)` (s the slip) carries the damping
+    part of the normal force, `mu tanh(k_s s) Q'` with `Q = (4/5) gamma
+    delta^(5/4)`, whose Jacobian has the same `delta^(-3/4)` as the normal
+    damping (measured: with it left in the force, one 2D granule's
+    d r_ps / d d0 was 1.3e-2 off central differences; 1.3e-4 with alpha_n = 0).
+    So each contact c carries two impulses, on its first body
+
+        J_c = -(Q_c n_c + P_c t_c),   P_c = mu B(Q_c) tanh(k_s sigma_c),
+
+    and the state holds `u = v - sum J / m`, `w = omega - L / I` (`L` the
+    friction's angular impulses `-R sum P`) and `u_z = z' - R_z / m_ps` (`R_z`
+    the x-impulse of the walls). `sigma` is the slip computed from (u, w,
+    u_z), not from the physical velocities: then the map back to physical
+    states is explicit, and the price is paid in the vector field, where
+    `P'` holds `sigma'`, i.e. the transformed accelerations themselves.
+    `B(Q) = Q / (1 + Q / Q*)` (`_inv_q_cap`) rather than Q, or that map
+    folds at fast impacts. The friction left in the force,
+
+        f~ = f - P' = mu tanh(k_s s) A delta^(3/2) + mu tanh(k_s s) (|N| - N)
+             + mu Q' (tanh(k_s s) - B'(Q) tanh(k_s sigma))
+             - mu B(Q) k_s sech^2(k_s sigma) sigma',
+
+    is affine in the accelerations through `sigma'`: one linear system of
+    size 3 N + 1 per evaluation (identity out of contact). Every Jacobian is
+    bounded (`s - sigma` and `1 - B'` are O(Q)) except the `|N| - N` term,
+    nonzero only where the damping pulls at the end of a restitution. The
+    pair normals and tangents turn: `-D n - P' t = -d(Q n + P t)/dt + Q n' +
+    P t'`.
+    Ledger: `P~ = P_ps - R_z z'`, `W~_vis = W_vis - sum Q delta'`, `W~_f =
+    W_f - sum P s`; `to_physical` maps back.
     """
 
     @classmethod
@@ -280,49 +306,102 @@ class ImpulseFlatModel2D(_ImpulseModel):
         self = cls(flat=flat)
         return self, self.from_physical(y0)
 
-    def _impulses(self, y):
-        """Granule impulses (N, 2) [N s], PS x-impulse [N s], Q (C,), pair normals."""
-        s = self.scene
-        N = s.n_granules
-        delta, _, _, normal, _, A, m_eff, _ = self.model._candidates(y)
-        gamma = s.material.alpha_n * jnp.sqrt(m_eff * A)
+    def _impulses(self, s):
+        """Impulses of a transformed state pytree s: granules (N, 2) [N s], PS
+        x-impulse [N s], granule angular impulses (N,) [N m s], and per
+        contact Q (C,) and P (C,) [N s] and the transformed slip sigma [m/s]."""
+        mat = self.scene.material
+        delta, _, sigma, normal, tangent, A, m_eff, _ = self.model._candidates(s)
+        gamma = mat.alpha_n * jnp.sqrt(m_eff * A)
         Q = 0.8 * gamma * _safe_pow(delta, 1.25)
-        imp_c = -Q[:, None] * normal  # impulse on the first body of each contact
-        n_w = 4 * N
-        imp_w = imp_c[:n_w].reshape(4, N, 2)
-        imp = jnp.sum(imp_w, axis=0) + _pair_incidence(N).T @ imp_c[n_w:]
-        r_z = -jnp.sum(imp_w[..., 0])
-        return imp, r_z, Q
+        x = Q * self._inv_q_cap()
+        P = mat.mu * (Q / (1.0 + x)) * jnp.tanh(mat.k_s * sigma)
+        imp, r_z, ang = self._assemble(-(Q[:, None] * normal + P[:, None] * tangent), P)
+        return imp, r_z, ang, Q, P, sigma, x
 
-    def _velocities(self, s):
-        imp, r_z, _ = self._impulses(s)
-        return s.z_dot + r_z / self.scene.ps.m, s.vel + imp / self.scene.masses[:, None]
+    def _inv_q_cap(self):
+        """`1 / Q*` [1/(N s)]: the friction impulse takes `B(Q) = Q / (1 + Q / Q*)`.
+
+        With `B = Q`, the map from (u, w, u_z) back to the physical velocities
+        has the Jacobian `I - M^-1 S^T D S`, `D = diag(mu k_s B sech^2(k_s
+        sigma))`, S the slips' Jacobian: it folds once the spectral radius of
+        `D S M^-1 S^T` reaches 1 (measured: 3 granules at 1e5 N gave NaN), and
+        at a 1 m/s impact of two paper granules `mu k_s Q |S M^-1 S^T|` is
+        already ~0.5. B has `B'(0) = 1`, which is all that removes the
+        `delta^(-3/4)` at onset, and stays below Q*, chosen so that the row
+        sums of `D S M^-1 S^T` stay below `FOLD_MARGIN`: each entry is at most
+        `1/m + R^2/I = 3.5/m` per shared granule, a granule touches at most 2
+        walls and min(N - 1, 6) granules at once (6: equal discs in the plane),
+        a pair contact shares its two granules' contacts, and the PS couples
+        the 2N floor and ceiling slips through `1/m_ps`.
+        """
+        sc = self.scene
+        N, mat, R = sc.n_granules, sc.material, sc.radii
+        kissing = jnp.where(jnp.max(R) == jnp.min(R), 6, N - 1)
+        per_granule = jnp.minimum(N - 1, kissing) + 2
+        w = 2.0 * per_granule * jnp.max(3.5 / sc.masses) + 2.0 * N / sc.ps.m
+        return mat.mu * mat.k_s * w / FOLD_MARGIN
+
+    def _assemble(self, per_contact, tangential):
+        """Sum per-contact vectors on the first body (C, 2) and tangential
+        magnitudes (C,) onto the granules: (N, 2) sum, the walls' x-reaction
+        on the PS (minus their x-sum), and the torques -R sum."""
+        N = self.scene.n_granules
+        n_w = 4 * N
+        B = _pair_incidence(N)
+        walls = per_contact[:n_w].reshape(4, N, 2)
+        total = jnp.sum(walls, axis=0) + B.T @ per_contact[n_w:]
+        reaction = -jnp.sum(walls[..., 0])
+        t_sum = jnp.sum(tangential[:n_w].reshape(4, N), axis=0)
+        torque = -self.scene.radii * (t_sum + jnp.abs(B).T @ tangential[n_w:])
+        return total, reaction, torque
+
+    def _physical(self, s, imp, r_z, ang):
+        """The physical velocities of a transformed state, ledger untouched."""
+        sc = self.scene
+        return eqx.tree_at(
+            lambda t: (t.z_dot, t.vel, t.spin),
+            s,
+            (
+                s.z_dot + r_z / sc.ps.m,
+                s.vel + imp / sc.masses[:, None],
+                s.spin + ang / self.model.inertia,
+            ),
+        )
 
     def to_physical_tree(self, yt):
         s = self.flat.unravel(yt)
-        imp, r_z, Q = self._impulses(s)
-        z_dot = s.z_dot + r_z / self.scene.ps.m
-        vel = s.vel + imp / self.scene.masses[:, None]
-        y = eqx.tree_at(lambda t: (t.z_dot, t.vel), s, (z_dot, vel))
-        delta_dot = self.model._candidates(y)[1]
+        imp, r_z, ang, Q, P, *_ = self._impulses(s)
+        y = self._physical(s, imp, r_z, ang)
+        _, delta_dot, slip, *_ = self.model._candidates(y)
         return eqx.tree_at(
-            lambda t: (t.P_ps, t.W_vis),
+            lambda t: (t.P_ps, t.W_vis, t.W_f),
             y,
-            (s.P_ps + r_z * z_dot, s.W_vis + jnp.sum(Q * delta_dot)),
+            (
+                s.P_ps + r_z * y.z_dot,
+                s.W_vis + jnp.sum(Q * delta_dot),
+                s.W_f + jnp.sum(P * slip),
+            ),
         )
 
     def from_physical(self, y_flat):
+        """Transformed state of a physical one. Exact where no contact is
+        closed (Q = 0: then u = v), which scene validation guarantees at
+        t = 0 (no initial overlap); otherwise P is taken at the physical slip."""
         y = self.flat.unravel(y_flat)
-        imp, r_z, Q = self._impulses(y)
-        delta_dot = self.model._candidates(y)[1]
+        imp, r_z, ang, Q, P, *_ = self._impulses(y)
+        _, delta_dot, slip, *_ = self.model._candidates(y)
+        sc = self.scene
         s = eqx.tree_at(
-            lambda t: (t.z_dot, t.vel, t.P_ps, t.W_vis),
+            lambda t: (t.z_dot, t.vel, t.spin, t.P_ps, t.W_vis, t.W_f),
             y,
             (
-                y.z_dot - r_z / self.scene.ps.m,
-                y.vel - imp / self.scene.masses[:, None],
+                y.z_dot - r_z / sc.ps.m,
+                y.vel - imp / sc.masses[:, None],
+                y.spin - ang / self.model.inertia,
                 y.P_ps - r_z * y.z_dot,
                 y.W_vis - jnp.sum(Q * delta_dot),
+                y.W_f - jnp.sum(P * slip),
             ),
         )
         return jax.flatten_util.ravel_pytree(s)[0]
@@ -330,46 +409,95 @@ class ImpulseFlatModel2D(_ImpulseModel):
     def interaction(self, t, yt):
         s = self.flat.unravel(yt)
         sc = self.scene
-        ps, mat, N = sc.ps, sc.material, sc.n_granules
-        imp, r_z, Q = self._impulses(s)
-        y = self.to_physical_tree(yt)
+        ps, mat = sc.ps, sc.material
+        imp, r_z, ang, Q, P, sigma, x = self._impulses(s)
+        y = self._physical(s, imp, r_z, ang)
         g = self.model.interaction(t, y)  # physical rates, full forces
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, mat.alpha_n)
-        fr = friction_magnitude(nf.total, slip, mat.mu, mat.k_s)
         elastic = A * _safe_pow(delta, 1.5)
-        force_c = -elastic[:, None] * normal - fr[:, None] * tangent  # no damping
-        n_w = 4 * N
-        force_w = force_c[:n_w].reshape(4, N, 2)
-        B = _pair_incidence(N)
-        # Rotation of the pair normals: Q n' on the first body, -Q n' on the second.
-        i, j = _pairs(N)
-        d = y.pos[j] - y.pos[i]
-        r = jnp.sqrt(jnp.sum(d**2, axis=-1))
-        r = jnp.where(r > 0, r, 1.0)
-        n_p = normal[n_w:]
-        dd = y.vel[j] - y.vel[i]
-        n_dot = (dd - n_p * jnp.sum(n_p * dd, axis=-1, keepdims=True)) / r[:, None]
-        force = jnp.sum(force_w, axis=0) + B.T @ (force_c[n_w:] + Q[n_w:, None] * n_dot)
-        F_d = -jnp.sum(force_w[..., 0])
+        th_s = jnp.tanh(mat.k_s * slip)
+        th_sigma = jnp.tanh(mat.k_s * sigma)
+        # tanh(k s) - tanh(k sigma) without cancellation: s - sigma is the slip
+        # of the impulse velocities (slip is linear in the velocities), O(Q).
+        kick = eqx.tree_at(
+            lambda q: (q.z_dot, q.vel, q.spin),
+            y,
+            (r_z / ps.m, imp / sc.masses[:, None], ang / self.model.inertia),
+        )
+        d_th = jnp.tanh(mat.k_s * self.model._candidates(kick)[2]) * (1 - th_s * th_sigma)
+        f_free = (
+            mat.mu * th_s * elastic
+            + mat.mu * th_s * (jnp.abs(nf.total) - nf.total)
+            + mat.mu * nf.damping * (d_th + x * (2.0 + x) / (1.0 + x) ** 2 * th_sigma)
+        )  # f~ without the sigma' term; 1 - B'(Q) = x (2 + x) / (1 + x)^2
+        b = mat.mu * (Q / (1.0 + x)) * mat.k_s * (1.0 - th_sigma**2)
+
+        # Rates of the geometry along the physical motion: n', t' of the pairs.
+        zeros = jtu.tree_map(jnp.zeros_like, y)
+        motion = eqx.tree_at(lambda a: (a.z, a.pos), zeros, (y.z_dot, y.vel))
+        _, (_, _, _, n_dot, t_dot) = jax.jvp(
+            lambda q: self.model._candidates(q)[:5], (y,), (motion,)
+        )
+        turning = Q[:, None] * n_dot + P[:, None] * t_dot  # zero for walls
         F = self.model.shock(t)
+
+        def accelerations(f):
+            """Transformed (u_z', u', w') for friction magnitudes f~ = f (C,)."""
+            force_c = -elastic[:, None] * normal - f[:, None] * tangent + turning
+            force, F_d, torque = self._assemble(force_c, f)
+            a_z = (
+                (F + F_d) / ps.m
+                - ps.C * r_z / ps.m**2
+                - (ps.K * s.z + ps.C * s.z_dot) / ps.m
+            )
+            return a_z, force / sc.masses[:, None], torque / self.model.inertia, F_d
+
+        def sigma_dot(a_z, a_u, a_w):
+            rates = eqx.tree_at(
+                lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin),
+                zeros,
+                (y.z_dot, a_z, y.vel, a_u, a_w),
+            )
+            return jax.jvp(lambda q: self.model._candidates(q)[2], (s,), (rates,))[1]
+
+        def fixed(a):
+            a_z, a_u, a_w = a
+            return accelerations(f_free - b * sigma_dot(a_z, a_u, a_w))[:3]
+
+        a0 = accelerations(f_free)[:3]
+        flat0, unflat = jax.flatten_util.ravel_pytree(a0)
+        g0, lin = jax.linearize(
+            lambda v: jax.flatten_util.ravel_pytree(fixed(unflat(v)))[0],
+            jnp.zeros_like(flat0),
+        )
+        Jg = jax.vmap(lin)(jnp.eye(flat0.shape[0])).T
+        a_z, a_u, a_w = unflat(jnp.linalg.solve(jnp.eye(flat0.shape[0]) - Jg, g0))
+        f = f_free - b * sigma_dot(a_z, a_u, a_w)
+        _, _, _, F_d = accelerations(f)
+
+        # Physical accelerations (raw forces) for the ledger's delta'' and s'.
         z_acc = g.z_dot - (ps.K * y.z + ps.C * y.z_dot) / ps.m
         ydot = eqx.tree_at(
-            lambda a: (a.z, a.z_dot, a.pos, a.vel),
-            jtu.tree_map(jnp.zeros_like, y),
-            (y.z_dot, z_acc, y.vel, g.vel),
+            lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin),
+            zeros,
+            (y.z_dot, z_acc, y.vel, g.vel, g.spin),
         )
-        _, delta_ddot = jax.jvp(lambda q: self.model._candidates(q)[1], (y,), (ydot,))
+        _, (delta_ddot, slip_dot) = jax.jvp(
+            lambda q: self.model._candidates(q)[1:3], (y,), (ydot,)
+        )
         out = eqx.tree_at(
-            lambda a: (a.z, a.z_dot, a.pos, a.vel, a.P_ps, a.W_vis),
+            lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin, q.P_ps, q.W_vis, q.W_f),
             g,
             (
                 r_z / ps.m,
                 (F + F_d) / ps.m - ps.C * r_z / ps.m**2,
                 imp / sc.masses[:, None],
-                force / sc.masses[:, None],
+                a_u,
+                a_w,
                 (F + F_d) * y.z_dot - r_z * z_acc,
                 -jnp.sum(Q * delta_ddot),
+                jnp.sum(f * slip) - jnp.sum(P * slip_dot),
             ),
         )
         return jax.flatten_util.ravel_pytree(out)[0]

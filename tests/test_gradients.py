@@ -236,22 +236,22 @@ def test_reverse_equals_forward_2d():
             assert b == pytest.approx(a, rel=REL_MODES), (m, name)
 
 
+# Top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): 1.4 % off
+# before the friction impulses of `ImpulseFlatModel2D`; now 3e-6 .. 1.5e-4, and
+# the central differences themselves moved by 1e-4 between variants of the
+# gradient solve that give the same ODE solution (tol 1e-11), so the bound here
+# is 5e-4: it tells the bias (1e-2) from that noise.
+REL_CEILING = 5e-4
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): the "
-    "pathwise d r_pid / d dv is off by 1.4 % (tol 1e-11; 2 % at 1e-10, r_ps 0.5 %), "
-    "steadily over the FD steps; the single-granule test below shows the same bias "
-    "without a stack, so the suspect is the friction law keeping the delta^(-3/4) "
-    "damping Jacobian rather than resting touches",
-)
 def test_dv_with_ceiling_contact_matches_central_differences_2d():
     p = {**P3, "dv": 1e-3}
     g = grad3(p, t_end=0.02)
     assert bool(g.ok) and int(g.impacts) >= 5
     fd = central_fd(lambda q: grad3(q, t_end=0.02).values, p, "dv", M3, HALVING)
     for m, (est, _) in fd.items():
-        assert abs(float(g.grads[m]["dv"]) - est) <= REL * abs(est), (m, est)
+        assert abs(float(g.grads[m]["dv"]) - est) <= REL_CEILING * abs(est), (m, est)
 
 
 R_G, M_G = 0.023, 0.4  # radius [m] and mass [kg] of one paper granule
@@ -274,15 +274,22 @@ def grad1_2d(params):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="2D wall impacts with friction: one granule, 4 impacts, 0.05 s, tol 1e-11: "
-    "d r_pid / d d0 6e-4 and d r_pid / d dv 1.2e-3 off central differences (d r_ps "
-    "0.6-1.8 % at tol 1e-10 and 1e-12); with mu = 0, d r_ps / d d0 agrees to 1e-7. "
-    "No resting touch here, so the suspect is the friction force, which keeps the "
-    "damping part of the normal force (Jacobian mu tanh(k_s slip) delta^(-3/4))",
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(
+            "d0",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="d r_ps / d d0 is 1.3e-4 off central differences (tol 1e-11; "
+                "r_pid 2e-6); 1.3e-2 before the friction impulses. Before the cap "
+                "on B(Q): 1.2e-4, 2e-4 at tol 1e-12, 3.6e-5 with entry and exit "
+                "steps of 1e-5 of the Hertz time instead of 1e-4, 3.6e-3 with 1e-6",
+            ),
+        ),
+        "dv",
+    ],
 )
-@pytest.mark.parametrize("name", ["d0", "dv"])
 def test_single_granule_2d_matches_central_differences(name):
     g = grad1_2d(P2D)
     assert bool(g.ok) and int(g.impacts) >= 3
@@ -318,3 +325,59 @@ def test_bad_traced_values_raise_not_nan(name, value, message):
     # return NaN gradients silently.
     with pytest.raises(eqx.EquinoxRuntimeError, match=message):
         grad1({**P1, name: value})
+
+
+def _fold_jacobian(margin, monkeypatch):
+    """d(physical velocities)/d(transformed velocities) of the 2D impulse model
+    at the worst state for the fold: two paper granules at the largest overlap
+    of a 3 m/s impact, sticking (zero slip, so sech^2 = 1)."""
+    import jax
+
+    import pidjax._gradients as G
+    from pidjax._contact import effective_modulus, hertz_max_overlap
+    from pidjax._dynamics import HalfSineShock, make_model
+
+    monkeypatch.setattr(G, "FOLD_MARGIN", margin)
+    scene = pidjax.custom_scene(
+        jnp.array([[0.03, 0.03], [0.08, 0.03]]), R_G, M_G, (0.2, 0.2), mu=0.099
+    )
+    model = make_model(scene, HalfSineShock(F0=jnp.asarray(0.0), t0=jnp.asarray(1e-3)))
+    imp, y0 = G.ImpulseFlatModel2D.build(model)
+    E_eff = effective_modulus(scene.material.E, scene.material.nu)
+    delta = float(hertz_max_overlap(M_G / 2, R_G / 2, E_eff, 3.0))
+    s = imp.flat.unravel(y0)
+    s = eqx.tree_at(
+        lambda q: q.pos, s, jnp.array([[0.03, 0.03], [0.03 + 2 * R_G - delta, 0.03]])
+    )
+
+    def velocities(v):
+        q = eqx.tree_at(lambda q: (q.vel, q.spin), s, (v[:4].reshape(2, 2), v[4:]))
+        p = imp.to_physical_tree(jax.flatten_util.ravel_pytree(q)[0])
+        return jnp.concatenate([p.vel.reshape(-1), p.spin])
+
+    return np.asarray(jax.jacfwd(velocities)(jnp.zeros(6)))
+
+
+def test_friction_impulses_do_not_fold(monkeypatch):
+    # With B(Q) = Q the map u -> v has a negative eigenvalue at this state (it
+    # folds: 3 granules at 1e5 N gave NaN); capped, every eigenvalue stays in
+    # [1 - FOLD_MARGIN, 1].
+    import pidjax._gradients as G
+
+    eig = np.linalg.eigvals(_fold_jacobian(G.FOLD_MARGIN, monkeypatch)).real
+    assert eig.min() >= 1 - G.FOLD_MARGIN - 1e-12 and eig.max() <= 1 + 1e-12
+    assert np.linalg.eigvals(_fold_jacobian(1e300, monkeypatch)).real.min() < 0
+
+
+@pytest.mark.slow
+def test_impulse_2d_matches_simulate_at_fast_impacts():
+    # 3 granules at 1e5 N (55 impacts in 0.05 s): the gradient solve is the same
+    # ODE solution as `simulate` and keeps its ledger.
+    scene = pidjax.paper_scene(3, 1)
+    a = pidjax.metrics(pidjax.simulate(scene, F0=1e5, t_end=0.05, tol=1e-10))
+    sol = pidjax.simulate_ad(scene, F0=1e5, t_end=0.05, tol=1e-10)
+    b = pidjax.metrics(sol)
+    assert bool(sol.ok) and int(b["impacts"]) == int(a["impacts"]) >= 40
+    assert float(b["energy_residual"]) < 1e-9
+    for k in ("r_pid", "r_ps"):
+        assert float(b[k]) == pytest.approx(float(a[k]), rel=1e-5), k
