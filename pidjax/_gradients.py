@@ -406,26 +406,50 @@ class ImpulseFlatModel2D(_ImpulseModel):
         )
         return jax.flatten_util.ravel_pytree(s)[0]
 
+    def _slip_jacobian(self, tangent):
+        """`S` (C, 3N + 1): d slip / d (z', v (N, 2) row-major, omega (N,)).
+
+        The slips are linear in the velocities: a wall's `t . (v - (z', 0)) +
+        R omega`, a pair's `t . (v_i - v_j) + R_i omega_i + R_j omega_j`.
+        """
+        sc = self.scene
+        N = sc.n_granules
+        n_w = 4 * N
+        B = jnp.asarray(_pair_incidence(N))
+        on = jnp.concatenate([jnp.tile(jnp.eye(N), (4, 1)), B])  # (C, N): +1 / -1
+        touch = jnp.concatenate([jnp.tile(jnp.eye(N), (4, 1)), jnp.abs(B)])
+        s_vel = (on[:, :, None] * tangent[:, None, :]).reshape(on.shape[0], 2 * N)
+        s_z = jnp.concatenate([-tangent[:n_w, 0], jnp.zeros(on.shape[0] - n_w)])
+        return jnp.concatenate([s_z[:, None], s_vel, touch * sc.radii], axis=1)
+
     def interaction(self, t, yt):
         s = self.flat.unravel(yt)
         sc = self.scene
-        ps, mat = sc.ps, sc.material
+        ps, mat, N = sc.ps, sc.material, sc.n_granules
+        n_w = 4 * N
         imp, r_z, ang, Q, P, sigma, x = self._impulses(s)
         y = self._physical(s, imp, r_z, ang)
         g = self.model.interaction(t, y)  # physical rates, full forces
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, mat.alpha_n)
         elastic = A * _safe_pow(delta, 1.5)
+        S = self._slip_jacobian(tangent)
+        inv_mass = jnp.concatenate(
+            [
+                jnp.reshape(1.0 / ps.m, (1,)),
+                jnp.repeat(1.0 / sc.masses, 2),
+                1.0 / self.model.inertia,
+            ]
+        )
         th_s = jnp.tanh(mat.k_s * slip)
         th_sigma = jnp.tanh(mat.k_s * sigma)
         # tanh(k s) - tanh(k sigma) without cancellation: s - sigma is the slip
-        # of the impulse velocities (slip is linear in the velocities), O(Q).
-        kick = eqx.tree_at(
-            lambda q: (q.z_dot, q.vel, q.spin),
-            y,
-            (r_z / ps.m, imp / sc.masses[:, None], ang / self.model.inertia),
-        )
-        d_th = jnp.tanh(mat.k_s * self.model._candidates(kick)[2]) * (1 - th_s * th_sigma)
+        # of the impulse velocities, S times them, O(Q).
+        kick = jnp.concatenate(
+            [jnp.reshape(r_z / ps.m, (1,)), (imp / sc.masses[:, None]).reshape(-1),
+             ang / self.model.inertia]
+        )  # fmt: skip
+        d_th = jnp.tanh(mat.k_s * (S @ kick)) * (1 - th_s * th_sigma)
         f_free = (
             mat.mu * th_s * elastic
             + mat.mu * th_s * (jnp.abs(nf.total) - nf.total)
@@ -433,17 +457,28 @@ class ImpulseFlatModel2D(_ImpulseModel):
         )  # f~ without the sigma' term; 1 - B'(Q) = x (2 + x) / (1 + x)^2
         b = mat.mu * (Q / (1.0 + x)) * mat.k_s * (1.0 - th_sigma**2)
 
-        # Rates of the geometry along the physical motion: n', t' of the pairs.
-        zeros = jtu.tree_map(jnp.zeros_like, y)
-        motion = eqx.tree_at(lambda a: (a.z, a.pos), zeros, (y.z_dot, y.vel))
-        _, (_, _, _, n_dot, t_dot) = jax.jvp(
-            lambda q: self.model._candidates(q)[:5], (y,), (motion,)
+        # The pair normals and tangents turn with the physical motion:
+        # n' = (d' - n (n . d')) / r, t' = n' turned by 90 degrees.
+        i, j = _pairs(N)
+        d = y.pos[j] - y.pos[i]
+        r = jnp.sqrt(jnp.sum(d**2, axis=-1))
+        r = jnp.where(r > 0, r, 1.0)
+        n_p = normal[n_w:]
+        dd = y.vel[j] - y.vel[i]
+        n_dot = (dd - n_p * jnp.sum(n_p * dd, axis=-1, keepdims=True)) / r[:, None]
+        t_dot = jnp.stack([-n_dot[:, 1], n_dot[:, 0]], axis=-1)
+        turning = jnp.concatenate(
+            [jnp.zeros((n_w, 2)), Q[n_w:, None] * n_dot + P[n_w:, None] * t_dot]
         )
-        turning = Q[:, None] * n_dot + P[:, None] * t_dot  # zero for walls
+        # sigma' = S a + (t' . (u_i - u_j) for the pairs): a the transformed
+        # accelerations (u_z', u', w').
+        sigma_turn = jnp.concatenate(
+            [jnp.zeros(n_w), jnp.sum(t_dot * (s.vel[i] - s.vel[j]), axis=-1)]
+        )
         F = self.model.shock(t)
 
         def accelerations(f):
-            """Transformed (u_z', u', w') for friction magnitudes f~ = f (C,)."""
+            """Transformed (u_z', u', w') (3N + 1,) and F_d for friction f~ = f (C,)."""
             force_c = -elastic[:, None] * normal - f[:, None] * tangent + turning
             force, F_d, torque = self._assemble(force_c, f)
             a_z = (
@@ -451,32 +486,22 @@ class ImpulseFlatModel2D(_ImpulseModel):
                 - ps.C * r_z / ps.m**2
                 - (ps.K * s.z + ps.C * s.z_dot) / ps.m
             )
-            return a_z, force / sc.masses[:, None], torque / self.model.inertia, F_d
+            a_z = jnp.reshape(a_z, (1,))
+            return jnp.concatenate([a_z, (force / sc.masses[:, None]).reshape(-1),
+                                    torque / self.model.inertia]), F_d  # fmt: skip
 
-        def sigma_dot(a_z, a_u, a_w):
-            rates = eqx.tree_at(
-                lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin),
-                zeros,
-                (y.z_dot, a_z, y.vel, a_u, a_w),
-            )
-            return jax.jvp(lambda q: self.model._candidates(q)[2], (s,), (rates,))[1]
-
-        def fixed(a):
-            a_z, a_u, a_w = a
-            return accelerations(f_free - b * sigma_dot(a_z, a_u, a_w))[:3]
-
-        a0 = accelerations(f_free)[:3]
-        flat0, unflat = jax.flatten_util.ravel_pytree(a0)
-        g0, lin = jax.linearize(
-            lambda v: jax.flatten_util.ravel_pytree(fixed(unflat(v)))[0],
-            jnp.zeros_like(flat0),
-        )
-        Jg = jax.vmap(lin)(jnp.eye(flat0.shape[0])).T
-        a_z, a_u, a_w = unflat(jnp.linalg.solve(jnp.eye(flat0.shape[0]) - Jg, g0))
-        f = f_free - b * sigma_dot(a_z, a_u, a_w)
-        _, _, _, F_d = accelerations(f)
+        # f~ = f_free - b sigma' and a = accelerations(f~), affine with
+        # d a / d f~ = -M^-1 S^T: (I - M^-1 S^T diag(b) S) a = accelerations(
+        # f_free - b sigma_turn). Its eigenvalues lie in [1 - FOLD_MARGIN, 1].
+        rhs, _ = accelerations(f_free - b * sigma_turn)
+        K = inv_mass[:, None] * (S.T @ (b[:, None] * S))
+        a = jnp.linalg.solve(jnp.eye(K.shape[0]) - K, rhs)
+        f = f_free - b * (S @ a + sigma_turn)
+        a, F_d = accelerations(f)
+        a_u, a_w = a[1 : 1 + 2 * N].reshape(N, 2), a[1 + 2 * N :]
 
         # Physical accelerations (raw forces) for the ledger's delta'' and s'.
+        zeros = jtu.tree_map(jnp.zeros_like, y)
         z_acc = g.z_dot - (ps.K * y.z + ps.C * y.z_dot) / ps.m
         ydot = eqx.tree_at(
             lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin),
