@@ -150,6 +150,34 @@ def _pair_incidence(n: int) -> np.ndarray:
     return B
 
 
+def assemble_contacts(per_contact, tangential, radii):
+    """Sum per-contact quantities of a 2D scene onto its granules and the PS.
+
+    Args:
+        per_contact: (C, 2) vectors on the first body of each candidate
+            contact (wall-major walls, then pairs i < j, as
+            `Model2D._candidates`), e.g. forces [N] or impulses [N s].
+        tangential: (C,) tangential magnitudes (friction [N] or its impulse
+            [N s]), acting at the rim.
+        radii: (N,) granule radii [m].
+
+    Returns:
+        (N, 2) sums on the granules (a pair's second body takes minus its
+        vector), the x-reaction of the granules on the walls (minus the walls'
+        x-sum: what the PS receives), and the torques `-R sum tangential` (N,)
+        (a pair's friction turns both granules the same way).
+    """
+    N = radii.shape[0]
+    n_w = 4 * N
+    walls = per_contact[:n_w].reshape(4, N, 2)
+    B = _pair_incidence(N)
+    total = jnp.sum(walls, axis=0) + B.T @ per_contact[n_w:]
+    reaction = -jnp.sum(walls[..., 0])
+    t_walls = jnp.sum(tangential[:n_w].reshape(4, N), axis=0)
+    torque = -radii * (t_walls + jnp.abs(B).T @ tangential[n_w:])
+    return total, reaction, torque
+
+
 class _ModelBase(eqx.Module):
     """What both dimensions share: the PS, the shock, scales and energies."""
 
@@ -421,21 +449,13 @@ class Model2D(_ModelBase):
     def interaction(self, t, y: State2D) -> State2D:
         """Shock, contact forces with friction, torques and ledger rates."""
         s = self.scene
-        N = s.n_granules
         R = s.radii
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
         fr = friction_magnitude(nf.total, slip, s.material.mu, s.material.k_s)
         # Force on the first body of each contact: -N n - f t (Eq. 2).
         force_c = -nf.total[:, None] * normal - fr[:, None] * tangent
-        n_w = 4 * N
-        force_w = force_c[:n_w].reshape(4, N, 2)
-        force = jnp.sum(force_w, axis=0)
-        B = _pair_incidence(N)
-        force = force + B.T @ force_c[n_w:]
-        # Friction torques of a pair act with the same sign on both granules.
-        torque = -R * (jnp.sum(fr[:n_w].reshape(4, N), axis=0) + jnp.abs(B).T @ fr[n_w:])
-        F_d = -jnp.sum(force_w[..., 0])  # x-reaction of the granules on the walls
+        force, F_d, torque = assemble_contacts(force_c, fr, R)
         F = self.shock(t)
         zero = jnp.zeros(())
         return State2D(

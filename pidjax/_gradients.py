@@ -27,8 +27,8 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
 Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
 top granule reaches the ceiling; one 2D granule against walls and ceiling
-in dv (d r_ps / d d0 there is 1.3e-4 off: strict xfail); with the top
-granule of the stack against the ceiling, dv to 1.5e-4 (tested at 5e-4,
+in dv (d r_ps / d d0 there is 1.6e-4 off: strict xfail); with the top
+granule of the stack against the ceiling, dv to 6e-5 (tested at 5e-4,
 the central differences' own noise there; 1.4e-2 before the friction
 impulses). docs/gradients.md has the tables.
 
@@ -74,6 +74,7 @@ from ._dynamics import (
     Model1D,
     _pair_incidence,
     _pairs,
+    assemble_contacts,
     make_model,
 )
 from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _make_controller, _solution
@@ -316,7 +317,9 @@ class ImpulseFlatModel2D(_ImpulseModel):
         Q = 0.8 * gamma * _safe_pow(delta, 1.25)
         x = Q * self._inv_q_cap()
         P = mat.mu * (Q / (1.0 + x)) * jnp.tanh(mat.k_s * sigma)
-        imp, r_z, ang = self._assemble(-(Q[:, None] * normal + P[:, None] * tangent), P)
+        imp, r_z, ang = assemble_contacts(
+            -(Q[:, None] * normal + P[:, None] * tangent), P, self.scene.radii
+        )
         return imp, r_z, ang, Q, P, sigma, x
 
     def _inv_q_cap(self):
@@ -341,20 +344,6 @@ class ImpulseFlatModel2D(_ImpulseModel):
         per_granule = jnp.minimum(N - 1, kissing) + 2
         w = 2.0 * per_granule * jnp.max(3.5 / sc.masses) + 2.0 * N / sc.ps.m
         return mat.mu * mat.k_s * w / FOLD_MARGIN
-
-    def _assemble(self, per_contact, tangential):
-        """Sum per-contact vectors on the first body (C, 2) and tangential
-        magnitudes (C,) onto the granules: (N, 2) sum, the walls' x-reaction
-        on the PS (minus their x-sum), and the torques -R sum."""
-        N = self.scene.n_granules
-        n_w = 4 * N
-        B = _pair_incidence(N)
-        walls = per_contact[:n_w].reshape(4, N, 2)
-        total = jnp.sum(walls, axis=0) + B.T @ per_contact[n_w:]
-        reaction = -jnp.sum(walls[..., 0])
-        t_sum = jnp.sum(tangential[:n_w].reshape(4, N), axis=0)
-        torque = -self.scene.radii * (t_sum + jnp.abs(B).T @ tangential[n_w:])
-        return total, reaction, torque
 
     def _physical(self, s, imp, r_z, ang):
         """The physical velocities of a transformed state, ledger untouched."""
@@ -480,7 +469,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         def accelerations(f):
             """Transformed (u_z', u', w') (3N + 1,) and F_d for friction f~ = f (C,)."""
             force_c = -elastic[:, None] * normal - f[:, None] * tangent + turning
-            force, F_d, torque = self._assemble(force_c, f)
+            force, F_d, torque = assemble_contacts(force_c, f, sc.radii)
             a_z = (
                 (F + F_d) / ps.m
                 - ps.C * r_z / ps.m**2
