@@ -237,7 +237,7 @@ def test_reverse_equals_forward_2d():
 
 
 # Top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): 1.4 % off
-# before the friction impulses of `ImpulseFlatModel2D`; now 3e-6 .. 1.5e-4, and
+# before the friction impulses of `ImpulseFlatModel2D`; now 3e-6 .. 1.5e-4 (6e-5 at the final code), and
 # the central differences themselves moved by 1e-4 between variants of the
 # gradient solve that give the same ODE solution (tol 1e-11), so the bound here
 # is 5e-4: it tells the bias (1e-2) from that noise.
@@ -281,8 +281,8 @@ def grad1_2d(params):
             "d0",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="d r_ps / d d0 is 1.3e-4 off central differences (tol 1e-11; "
-                "r_pid 2e-6); 1.3e-2 before the friction impulses. Before the cap "
+                reason="d r_ps / d d0 is 1.6e-4 off central differences (tol 1e-11; "
+                "r_pid 6e-6); 1.3e-2 before the friction impulses. Before the cap "
                 "on B(Q): 1.2e-4, 2e-4 at tol 1e-12, 3.6e-5 with entry and exit "
                 "steps of 1e-5 of the Hertz time instead of 1e-4, 3.6e-3 with 1e-6",
             ),
