@@ -237,10 +237,10 @@ def test_reverse_equals_forward_2d():
 
 
 # Top granule against the ceiling (dv = 1 mm, 0.02 s, 12 impacts): 1.4 % off
-# before the friction impulses of `ImpulseFlatModel2D`; now 3e-6 .. 1.5e-4 (6e-5 at the final code), and
-# the central differences themselves moved by 1e-4 between variants of the
-# gradient solve that give the same ODE solution (tol 1e-11), so the bound here
-# is 5e-4: it tells the bias (1e-2) from that noise.
+# before the friction impulses of `ImpulseFlatModel2D`; since then 3e-6 .. 1.5e-4
+# (6e-5 at the final code), and the central differences themselves moved by 1e-4
+# between variants of the gradient solve that give the same ODE solution (tol
+# 1e-11), so the bound here is 5e-4: it tells the bias (1e-2) from that noise.
 REL_CEILING = 5e-4
 
 
