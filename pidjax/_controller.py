@@ -62,6 +62,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             the proposed step, are resting touches, left to the error control [m].
         entry_fraction: entry step as a fraction of the contact time [-].
         dtmin: smallest step [s]; a run that needs less fails with a result code.
+        marches: free-flight march steps towards the earliest onset (>= 1).
     """
 
     tol: jax.Array
@@ -169,7 +170,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         t_x = t0 + h * frac
         rate = jnp.abs(g1 - g0) / h
         closing = jnp.maximum(-r0, rate)
-        tc_x = self._contact_time(jnp.where(onset, closing, rate))
+        # The contact times matter only where a contact opened or closed
+        # (most attempts lie inside a contact or in free flight: skip the power).
+        speed_x = jax.lax.stop_gradient(jnp.where(onset, closing, rate))
+        tc_x = jax.lax.cond(
+            jnp.any(cross), lambda v: self._contact_time(v), jnp.ones_like, speed_x
+        )
 
         # Rule 3: reject a step that went deep into a new contact.
         too_deep = onset & (t1 - t_x > 2.0 * kappa_in * tc_x)
@@ -216,29 +222,47 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         )
         y_acc = jtu.tree_map(lambda a, b: jnp.where(sane, a, b), y1, y0)
         a = model.gap_acceleration_bound(y0, y_acc, h)
-        s = jnp.zeros_like(dt)
-        g, w = gn, -rn
-        for _ in range(self.marches):
-            step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
-            s = jnp.minimum(s + jnp.min(step, initial=jnp.inf), dt)
+        step0 = jnp.where(is_open, _first_root(jnp.maximum(gn, 0.0), -rn, a), jnp.inf)
+
+        def march(operands):
+            yn, step0, a, dt, kappa_in = operands
+            s = jnp.minimum(jnp.min(step0, initial=jnp.inf), dt)
             g, r = model.contact_gaps(model.free_flow(yn, s))
             w = -r
-        step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
-        # A step that ends inside a contact carries the damping force's jump
-        # (~ delta^(1/4)) in its last stages, and its error grows with its whole
-        # length: so land just short of a distant onset first, and only enter
-        # with the learned entry step once the onset is within one.
-        t_onset = s + step
-        # A grazing contact can be much shorter than the Hertz time: its length
-        # is set by the wall turning round, at least 2 w / a. The entry step
-        # stays below half of that, so no contact fits inside one step.
-        grazing = w / jnp.where(a > 0, a, 1.0)
-        # The contact times at the march's end speed (entries) and at the
-        # present normal speed (exits, closing contacts), in one evaluation.
-        tc_w, tc_n = self._contact_time(jnp.stack([w, jnp.abs(rn)]))
-        entry = kappa_in * tc_w
-        entry = jnp.where(a > 0, jnp.minimum(entry, jnp.maximum(grazing, 0.0)), entry)
-        clip_on = jnp.where(t_onset <= entry, t_onset + entry, t_onset)
+            for _ in range(self.marches - 1):
+                step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
+                s = jnp.minimum(s + jnp.min(step, initial=jnp.inf), dt)
+                g, r = model.contact_gaps(model.free_flow(yn, s))
+                w = -r
+            step = jnp.where(is_open, _first_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
+            # A step that ends inside a contact carries the damping force's jump
+            # (~ delta^(1/4)) in its last stages, and its error grows with its
+            # whole length: so land just short of a distant onset first, and
+            # only enter with the learned entry step once the onset is within one.
+            t_onset = s + step
+            # A grazing contact can be much shorter than the Hertz time: its
+            # length is set by the wall turning round, at least 2 w / a. The
+            # entry step stays below half of that, so no contact fits inside
+            # one step.
+            grazing = w / jnp.where(a > 0, a, 1.0)
+            entry = kappa_in * self._contact_time(w)  # at the march's end speed
+            entry = jnp.where(a > 0, jnp.minimum(entry, jnp.maximum(grazing, 0.0)), entry)
+            return jnp.where(t_onset <= entry, t_onset + entry, t_onset)
+
+        # If the proposed step ends before the earliest possible onset of every
+        # open contact (inside a contact, where steps are microseconds and the
+        # other gaps millimetres: 98 % of the attempts of a 3-granule run), the
+        # march ends at dt, every `clip_on` is >= dt and binds nothing: skip it.
+        # The step is the same (checked on every attempt of 1, 3 and 5 granule
+        # runs); only the last bit of the power in `_contact_time` can differ
+        # when compiled inside the conditional. The step size alone depends on
+        # the march, and carries no tangent.
+        no_onset = dt <= jnp.min(step0, initial=jnp.inf)
+        operands = jax.lax.stop_gradient((yn, step0, a, dt, kappa_in))
+        clip_on = jax.lax.cond(
+            no_onset, lambda _: jnp.full_like(gn, jnp.inf), march, operands
+        )
+        tc_n = self._contact_time(jnp.abs(rn))  # exits and closing contacts
         # Exits: the same delta^(1/4) singularity. Approach the predicted exit
         # geometrically (each step at most `exit_fraction` of the time left),
         # and cross only once the time left is below the learned exit step.

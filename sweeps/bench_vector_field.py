@@ -3,7 +3,8 @@
 Medians of 5 timed `lax.fori_loop`s of 20 000 evaluations each (compiled,
 so no dispatch cost), paper scenes, near-touching states. What the step
 cost of `simulate` is made of: a Lawson Dormand-Prince step evaluates the
-interaction 6-7 times, the controller the gaps 2 + marches times.
+interaction 6-7 times, the controller the gaps 2 times (2 + marches in
+free flight, where it marches towards the next onset).
 
     python sweeps/bench_vector_field.py
 """
