@@ -137,7 +137,18 @@ SMOKE_CASES = [
 ]
 
 FULL_SETTINGS = {
-    "pidjax": {s: [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12] for s in pidjax.SOLVERS},
+    # Decades for every solver; the two Lawson solvers (the ones README
+    # recommends) also at half decades, so the matched-accuracy comparison is
+    # not decided by where a decade happens to fall (3 granules: lawson8 gave
+    # residual 1.6e-10 at 1e-9 and 1.9e-11 at 1e-10, against the paper's 5.2e-11).
+    "pidjax": {
+        s: sorted(
+            [1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
+            + ([3e-9, 3e-10, 3e-11] if s.startswith("lawson") else []),
+            reverse=True,
+        )
+        for s in pidjax.SOLVERS
+    },
     # (dt1, dt2): the paper's, then coarser and finer by the same factor.
     "rk4": [(2e-5, 3e-7), (2e-5, 1e-7), (2e-5, 3e-8), (6.67e-6, 1e-8)],
     "scipy": {

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-FAST = ["fig03", "fig04", "bench_core", "bench_vector_field"]
+FAST = ["fig03", "fig04", "bench_core", "bench_vector_field", "bench_goal"]
 SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling"]
 
 
@@ -43,3 +43,13 @@ def test_script_smoke(name, tmp_path):
         for study in rows.values():
             for _, r in study:
                 assert r["residual"] < 1e-7 and r["steps"] > 0 and r["peak_MiB"] > 0
+
+
+def test_bench_ab_smoke():
+    """The in-process A/B benchmark imports a git revision beside the tree."""
+    res = subprocess.run(
+        [sys.executable, str(SWEEPS / "bench_ab.py"), "HEAD", "--smoke"],
+        capture_output=True, text=True, cwd=SWEEPS, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "new / base: time x" in res.stdout
