@@ -485,7 +485,8 @@ def simulate(
             velocity, energies against the input energy scale) [-].
         solver: "lawson5" (default: exact free flight, Dormand-Prince 5(4)),
             "lawson8" (exact free flight, Dormand-Prince 8(7): fewer steps in
-            long 2D contacts at tight tolerances), or the diffrax baselines
+            long 2D contacts at tight tolerances; a less damped PI
+            controller, `_PI_COEFFS`), or the diffrax baselines
             "dopri5", "tsit5", "dopri8" on the full vector field.
         entry_fraction: first step into a contact, as a fraction of the Hertz
             contact time at the closing speed [-].

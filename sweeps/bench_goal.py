@@ -33,8 +33,8 @@ import work_precision as W  # noqa: E402  (cases, runs and measures)
 from _baselines import paper_rk4  # noqa: E402
 
 SETTINGS = {
-    "g1c1_5k": [("lawson5", 3e-10), ("lawson5", 1e-9)],
-    "g1c2_5k": [("dopri8", 1e-9), ("lawson5", 1e-9)],
+    "g1c1_5k": [("lawson8", 1e-9), ("lawson5", 3e-10), ("lawson5", 1e-9)],
+    "g1c2_5k": [("lawson8", 1e-9), ("dopri8", 1e-9), ("lawson5", 1e-9)],
     "g3_5k": [("lawson8", 3e-10), ("lawson5", 3e-11), ("lawson5", 1e-9)],
 }
 
