@@ -250,9 +250,10 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             return jnp.where(t_onset <= entry, t_onset + entry, t_onset)
 
         # If the proposed step ends before the earliest possible onset of every
-        # open contact (inside a contact, where steps are microseconds and the
-        # other gaps millimetres: 98 % of the attempts of a 3-granule run), the
-        # march ends at dt, every `clip_on` is >= dt and binds nothing: skip it.
+        # open contact (as inside a contact, where steps are microseconds and
+        # the other gaps millimetres; so 98 % of the attempts of a 3-granule
+        # run, 0.5 s at tol 1e-10), the march ends at dt, every `clip_on` is
+        # >= dt and binds nothing: skip it.
         # The step is the same (checked on every attempt of 1, 3 and 5 granule
         # runs); only the last bit of the power in `_contact_time` can differ
         # when compiled inside the conditional. The step size alone depends on
