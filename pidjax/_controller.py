@@ -63,6 +63,14 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         entry_fraction: entry step as a fraction of the contact time [-].
         dtmin: smallest step [s]; a run that needs less fails with a result code.
         marches: free-flight march steps towards the earliest onset (>= 1).
+        kink_coeff: `c` of every candidate contact [m^(1/4) s], where the
+            normal force changes sign at `delta^(5/4) = c |delta'|` (rule 4);
+            None: no rule 4.
+        reject_order: order q of the error law `err ~ h^q` by which a
+            rejected step shrinks; None: the PI factor.
+        exact_free_flight: the solver's free flight is exact (Lawson): after
+            a step with zero error, or where every contact is open, the next
+            step may grow to what the event rules allow.
     """
 
     tol: jax.Array
@@ -75,12 +83,17 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     overlap_floor: jax.Array
     entry_fraction: jax.Array
     dtmin: jax.Array
+    kink_coeff: jax.Array | None = None
+    reject_order: float | None = None
+    exact_free_flight: bool = False
     marches: int = 2
+    kink_fraction: float = 1e-4
     exit_fraction: float = 0.6
     contact_fraction: float = 0.1
     safety: float = 0.9
     factormin: float = 0.2
     factormax: float = 10.0
+    free_factormax: float = 1e6
     pcoeff: float = 0.4
     icoeff: float = 0.3
     norm: object = None  # required by the abstract base; the norm is `_max_scaled`
@@ -152,11 +165,27 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         order = 5.0
         factor = self.safety * inv ** ((self.pcoeff + self.icoeff) / order)
         factor = factor * prev_inv ** (-self.pcoeff / order)
+        if self.reject_order is not None:
+            # A rejected step shrinks by the error law of its tableau's order
+            # (err ~ h^(q)): in the bulk of a contact Dopri8's error grows as
+            # h^9, and the order-5 factor cut a rejected step to ~0.6 of its
+            # size where ~0.75 met the tolerance (traced on lawson8 runs).
+            retry = self.safety * inv ** (1.0 / self.reject_order)
+            factor = jnp.where(keep_err, factor, retry)
+        # With `exact_free_flight` (the Lawson solvers): a step in free
+        # flight (after the pulse, no contact closed at
+        # any stage) integrates a vanishing interaction: its error estimate is
+        # exactly zero and its flow exact. Its successor may then grow to
+        # whatever the event rules allow, not by the PI factor (at most ~14
+        # per step from a zero error: from a nanosecond exit step 7 steps to
+        # the next onset; most of the free-flight attempts of a 3-granule run).
         factor = jnp.clip(
             factor,
             jnp.where(keep_err, 1.0, self.factormin),
             jnp.where(keep_err, self.factormax, self.safety),
         )
+        if self.exact_free_flight:
+            factor = jnp.where(err == 0, self.free_factormax, factor)
         dt = h * factor
 
         # Contacts that opened or closed during the step, at linearly
@@ -196,22 +225,36 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # A rejected step that opened or closed a contact is retried to end
         # just past that event, instead of blindly shrinking.
         kappa_x = jnp.where(onset, kappa_in, kappa_out)
-        retry = jnp.min(
-            jnp.where(cross, t_x + kappa_x * tc_x - t0, jnp.inf), initial=jnp.inf
-        )
+        # A retry that would fly free for more than a tenth of its step inside
+        # lands at the onset first (just short of it): a step whose stages
+        # mostly miss a fresh contact can underestimate its error (measured:
+        # err 0.13 accepted, for a residual jump of 3e-9, at a first entry
+        # after a long free flight; the same step started at the onset: 7.5).
+        x_step = kappa_x * tc_x
+        free_part = t_x - t0
+        land_first = onset & (free_part > _LAND_FIRST * x_step)
+        target = jnp.where(land_first, t0 + _LAND_SHORT * free_part, t_x + x_step)
+        retry = jnp.min(jnp.where(cross, target - t0, jnp.inf), initial=jnp.inf)
         # A wildly wrong candidate (err far above 1) says nothing reliable about
         # event times or accelerations: then shrink by the PI factor alone.
         sane = finite & (err < 1e4)
         dt = jnp.where(keep | ~sane, dt, jnp.minimum(dt, retry))
+        tn = jnp.where(keep, t1, t0)
 
         # Rule 2: from where we go on, march along the exact free flight to
         # the earliest possible onset (each march step is the positive root of
         # the gap's quadratic lower bound, so it cannot pass an onset), then
         # allow the learned entry step. Contacts that are separating get the
         # same treatment at their predicted exit.
-        tn = jnp.where(keep, t1, t0)
         yn = jtu.tree_map(lambda a, b: jnp.where(keep, a, b), y1, y0)
         gn = jnp.where(keep, g1, g0)
+        # Every contact open where we go on (after the pulse; touches below
+        # the resting floor excluded): the next step is free flight up to the
+        # next onset, which rule 2 finds, as after a step with zero error. So
+        # the first step after an exit is not the exit step's size again.
+        if self.exact_free_flight:
+            free_next = keep & jnp.all(gn > self.overlap_floor) & (tn >= self.t_pulse)
+            dt = jnp.where(free_next, jnp.maximum(dt, self.free_factormax * h), dt)
         rn = jnp.where(keep, r1, r0)
         is_open = gn > 0
         # Resting touches (overlap or gap below `overlap_floor` that would stay
@@ -277,6 +320,24 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             jnp.where(is_open & ~resting, clip_on, jnp.inf),
             jnp.where(separating, clip_off, jnp.inf),
         )
+        if self.kink_coeff is not None:
+            # Rule 4: near the end of a restitution the damping pulls (N < 0),
+            # so the friction `mu |N| tanh(k_s s)` has a kink where N changes
+            # sign: `A delta^(3/2) = gamma |delta'|`, i.e. at the overlap
+            # `delta_k = (c |delta'|)^(4/5)`. Steps across it were rejected
+            # 3 times in 4 (lawson8, 3 granules), and the controller crept up
+            # to it in pairs of attempts. So land on it as on an onset: just
+            # short of it while it is further than a small crossing step,
+            # then across it by that step. delta' hardly changes there
+            # (N = 0 means no acceleration), so the prediction is good.
+            d_k = jnp.exp(0.8 * jnp.log(jnp.maximum(self.kink_coeff * rn, 1e-300)))
+            g_s = gn + d_k  # < 0 while N > 0
+            pre = separating & (self.kink_coeff > 0) & (g_s < 0)
+            root_s = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * g_s, 0.0))
+            tau_s = -2.0 * g_s / jnp.where(pre & (root_s > 0), root_s, 1.0)
+            eps = self.kink_fraction * tc_n
+            clip_k = jnp.where(tau_s <= eps, tau_s + eps, tau_s)
+            clip = jnp.minimum(clip, jnp.where(pre, clip_k, jnp.inf))
         # Inside a contact that is still closing, no step may span more than
         # `contact_fraction` of the contact time: the PI controller's memory of
         # a force-free previous step must not carry a long step into one.
@@ -303,6 +364,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         prev_inv = jnp.where(keep, jnp.where(inv > 0, inv, 1.0), prev_inv)
         state = (prev_inv, kappa_in, kappa_out, impacts, max_overlap, max_speed)
         return keep, tn, tn + dt, False, state, result
+
+
+# Rejected entries: land first where the free flight exceeds this fraction
+# of the entry step, and then this fraction of the way to the onset.
+_LAND_FIRST = 0.1
+_LAND_SHORT = 0.999
 
 
 def _first_root(g, w, a):

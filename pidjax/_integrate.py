@@ -2,8 +2,10 @@
 
 Default solver: `LawsonDopri5` (exact free flight, see `pidjax._solver`) with
 the `ContactAwareController`; `LawsonDopri8` ("lawson8") is its 8th-order
-sibling. The classic diffrax solvers Dopri5, Tsit5 and Dopri8 are offered on
-the full vector field, with the same controller, as baselines.
+sibling, `LawsonDopri85` ("lawson85") the two in one (8(7) in the bulk of
+contacts, 5(4) at their edges). The classic diffrax solvers Dopri5, Tsit5
+and Dopri8 are offered on the full vector field, with the same controller,
+as baselines.
 """
 
 from __future__ import annotations
@@ -18,13 +20,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._contact import hertz_constant
 from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
 from ._energy import Ledger, balance_residual, ledger_from_states
 from ._scene import OVERLAP_TOL, Scene1D, Scene2D
-from ._solver import LawsonDopri5, LawsonDopri8
+from ._solver import LawsonDopri5, LawsonDopri8, LawsonDopri85
 
-SOLVERS = ("lawson5", "lawson8", "dopri5", "tsit5", "dopri8")
+SOLVERS = ("lawson5", "lawson8", "lawson85", "dopri5", "tsit5", "dopri8")
 
 # PI coefficients of the step controller where they differ from its defaults
 # (pcoeff 0.4, icoeff 0.3). For lawson8 a less damped controller takes 8-22 %
@@ -37,6 +40,18 @@ SOLVERS = ("lawson5", "lawson8", "dopri5", "tsit5", "dopri8")
 # the defaults. (Ad-hoc scans of (0.4, 0.3), (0.2, 0.6), (0.1, 0.9), (0.3,
 # 0.6), (0.2, 0.8), (0, 1).)
 _PI_COEFFS = {"lawson8": {"pcoeff": 0.2, "icoeff": 0.6}}
+_PI_COEFFS["lawson85"] = _PI_COEFFS["lawson8"]
+
+# In 2D scenes the 8th-order solvers also get the controller's rule 4 (land
+# on the friction kink at the end of a restitution, `_kink_coeff`) and a
+# rejected step shrunk by Dopri8's error law (`reject_order`). On lawson8,
+# 3 granules, 2 s, 8 shock amplitudes 4.8-5.2 kN: 13 177 -> 12 277 step
+# attempts at the largest residual 5e-11 (interpolated between tolerances),
+# rejections 2 250 -> 1 700. lawson5 gains nothing from either (attempts
+# within 2-5 % at tol 1e-9 and 1e-10), nor does lawson8 on 1 granule in 1D
+# (no friction; `reject_order` alone: the same attempts at tol 1e-9, 9 % more
+# at 3e-10, at 1.3-1.4x the residual): they keep the plain controller.
+_REJECT_ORDER_2D = {"lawson8": 9.0, "lawson85": 9.0}
 
 # Result code of a batched lane (`run_lanes`) whose traced inputs are invalid
 # (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6).
@@ -140,10 +155,12 @@ def result_name(result) -> str:
     return names.get(code, f"unknown({code})")
 
 
+_LAWSON = {"lawson5": LawsonDopri5, "lawson8": LawsonDopri8, "lawson85": LawsonDopri85}
+
+
 def _make_solver(name: str):
-    lawson = {"lawson5": LawsonDopri5, "lawson8": LawsonDopri8}
-    if name in lawson:  # exact free flight: the term is the interaction only
-        return lawson[name](), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+    if name in _LAWSON:  # exact free flight: the term is the interaction only
+        return _LAWSON[name](), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
     return classic[name](), full
@@ -250,7 +267,13 @@ def _solve(
         y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver, term = _make_solver(solver_name)
     controller = _make_controller(
-        model, flat, tol, t0, entry_fraction, dtmin, **_PI_COEFFS.get(solver_name, {})
+        model,
+        flat,
+        tol,
+        t0,
+        entry_fraction,
+        dtmin,
+        **_controller_settings(model, solver_name),
     )
     sol = diffrax.diffeqsolve(
         term,
@@ -266,6 +289,32 @@ def _solve(
         throw=False,
     )
     return _solution(sol, sol.ys, flat, model, ts=ts, F0=F0, t0=t0)
+
+
+def _controller_settings(model, solver_name):
+    """The `ContactAwareController` fields a solver sets beyond the defaults:
+    PI coefficients, exact free flight (Lawson solvers), and in 2D rule 4 and
+    the rejection law of the 8th-order ones."""
+    extra = dict(_PI_COEFFS.get(solver_name, {}))
+    extra["exact_free_flight"] = solver_name in _LAWSON
+    if isinstance(model.scene, Scene2D) and solver_name in _REJECT_ORDER_2D:
+        extra["reject_order"] = _REJECT_ORDER_2D[solver_name]
+        extra["kink_coeff"] = _kink_coeff(model)
+    return extra
+
+
+def _kink_coeff(model):
+    """`c = alpha_n sqrt(m_eff / A)` of every candidate contact [m^(1/4) s].
+
+    The normal force of Eq. 2 changes sign where `delta^(5/4) = c |delta'|`
+    (the controller's rule 4); zero without friction, where |N| has no kink
+    that matters.
+    """
+    m_eff, R_eff, E_eff = model.contact_constants()
+    A = hertz_constant(E_eff, R_eff)
+    mat = model.scene.material
+    c = mat.alpha_n * jnp.sqrt(m_eff / A)
+    return jnp.where(mat.mu > 0, c, 0.0)
 
 
 def _make_controller(
@@ -486,7 +535,10 @@ def simulate(
         solver: "lawson5" (default: exact free flight, Dormand-Prince 5(4)),
             "lawson8" (exact free flight, Dormand-Prince 8(7): fewer steps in
             long 2D contacts at tight tolerances; a less damped PI
-            controller, `_PI_COEFFS`), or the diffrax baselines
+            controller, `_PI_COEFFS`, and in 2D the friction-kink rule and
+            `_REJECT_ORDER_2D`), "lawson85" (as lawson8, with the 5(4)
+            pair for steps at the edges of contacts: the fastest in 2D at
+            tight tolerances), or the diffrax baselines
             "dopri5", "tsit5", "dopri8" on the full vector field.
         entry_fraction: first step into a contact, as a fraction of the Hertz
             contact time at the closing speed [-].

@@ -1,4 +1,4 @@
-"""Lawson Dormand-Prince 5(4) and 8(7): exponential RK solvers that fly free exactly.
+"""Lawson Dormand-Prince 5(4), 8(7) and both: exponential RK solvers that fly free exactly.
 
 Between impacts the PS is a damped linear oscillator and every granule moves
 uniformly, so the flow of the free part `L y` of the vector field is known in
@@ -14,7 +14,8 @@ then mapped back by `Phi_h`. In free flight `g = 0`, the stages vanish, the
 error estimate is exactly zero and the step is limited only by the
 contact-aware controller. The dense output is the pair's own interpolant in
 the moving frame (Dopri5's quartic; Dopri8's 8th-order polynomial), mapped by
-the exact flow, so it too is exact in free flight.
+the exact flow, so it too is exact in free flight. `LawsonDopri85` picks one of
+the two pairs per step: 5(4) at the edges of contacts, 8(7) elsewhere.
 
 The vector field term passed to `diffeqsolve` is the interaction `g`; `args`
 is the `FlatModel`, which supplies the exact flow.
@@ -30,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
+
+from ._contact import hertz_constant
 
 # Dormand-Prince 5(4) (as diffrax's Dopri5).
 _A = (
@@ -216,3 +219,117 @@ class LawsonDopri8(_LawsonRK):
 
     def order(self, terms):
         return 8
+
+
+class LawsonInterpolation85(diffrax.AbstractLocalInterpolation):
+    """Dense output of `LawsonDopri85`: the interpolant of the tableau the step used."""
+
+    t0: jax.Array
+    t1: jax.Array
+    five: LawsonInterpolation
+    eight: LawsonInterpolation8
+    edge: jax.Array  # the step used the 5(4) pair
+
+    def __init__(self, *, t0, t1, y0, y1, k, flow, edge):
+        self.t0 = t0
+        self.t1 = t1
+        k5 = jtu.tree_map(lambda x: x[:_N_STAGES5], k)
+        self.five = LawsonInterpolation(t0=t0, t1=t1, y0=y0, y1=y1, k=k5, flow=flow)
+        self.eight = LawsonInterpolation8(t0=t0, t1=t1, y0=y0, y1=y1, k=k, flow=flow)
+        self.edge = edge
+
+    def evaluate(self, t0, t1=None, left=True):
+        del left
+        if t1 is not None:
+            return jtu.tree_map(lambda a, b: b - a, self.evaluate(t0), self.evaluate(t1))
+        five, eight = self.five.evaluate(t0), self.eight.evaluate(t0)
+        return jtu.tree_map(lambda a, b: jnp.where(self.edge, a, b), five, eight)
+
+
+_N_STAGES5 = len(_B_ERR)  # 7 stage values of a Dopri5 step, the FSAL one included
+_N_STAGES8 = len(_T8.b_error)  # 14
+
+
+def near_contact_edge(model, y, h, fraction):
+    """Whether a step of h [s] from the flat state y starts near a contact's edge.
+
+    Near: some closed contact's overlap is below `fraction` of the largest
+    overlap it can reach, `delta_max^(5/2) = delta^(5/2) + (5/4) m_eff
+    delta'^2 / A` (its Hertz energy, without damping or other forces), or an
+    open contact's linear prediction `delta + delta' h` closes it within the
+    step. A contact at rest (delta' = 0) is at its largest overlap: not near.
+    """
+    g, r = model.contact_gaps(y)
+    m_eff, R_eff, E_eff = model.model.contact_constants()
+    A = hertz_constant(E_eff, R_eff)
+    delta, rate = -g, -r
+    closed = delta > 0
+    d = jnp.where(closed, delta, 0.0)
+    f52 = fraction**2.5
+    young = closed & (d * d * jnp.sqrt(d) * (1.0 - f52) < f52 * 1.25 * m_eff * rate**2 / A)
+    opening = (~closed) & (delta + rate * h > 0)
+    return jnp.any(young | opening)
+
+
+class LawsonDopri85(diffrax.AbstractAdaptiveSolver):
+    """Lawson Dormand-Prince 8(7) in the bulk, 5(4) at the edges of contacts.
+
+    At a contact's onset and exit the damping `gamma delta^(1/4) delta'` is
+    only Hölder continuous: there no tableau reaches its order, and Dopri8's
+    13 evaluations buy nothing over Dopri5's 6. So a step that starts within
+    `edge_fraction` of a contact's largest overlap, or that opens a contact
+    (`near_contact_edge`), takes the 5(4) pair; every other step the 8(7)
+    pair (a `lax.cond`: only one runs; under `jax.vmap`, as in batched
+    sweeps, both run, so there lawson8 is the cheaper choice). Both pairs are
+    FSAL with the same last stage, so the reused interaction is the same.
+    The step controller's exponents are order 5 for every solver
+    (`ContactAwareController`).
+
+    3 granules, 2 s, 8 shock amplitudes 4.8-5.2 kN (lawson8's controller
+    settings): at `edge_fraction` 0.01 about 20 % of the attempts take the
+    5(4) pair; 0.003 took the same attempts at the same residual, 0.03 3-5x
+    the residual at the same tolerance (the 5(4) pair's error estimate is
+    poorer there).
+    """
+
+    term_structure: ClassVar = diffrax.ODETerm
+    interpolation_cls: ClassVar[Callable[..., LawsonInterpolation85]] = (
+        LawsonInterpolation85
+    )
+    edge_fraction: float = 0.01
+
+    def order(self, terms):
+        return 8
+
+    def init(self, terms, t0, t1, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        edge = near_contact_edge(args, y0, t1 - t0, self.edge_fraction)
+
+        def run(solver, pad):
+            def branch(_):
+                y1, err, info, g1, _ = solver.step(
+                    terms, t0, t1, y0, args, solver_state, made_jump
+                )
+                k = jtu.tree_map(
+                    lambda x: jnp.concatenate(
+                        [x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]
+                    ),
+                    info["k"],
+                )
+                return y1, err, info["y1"], k, g1
+
+            return branch
+
+        y1, err, c1, k, g1 = jax.lax.cond(
+            edge,
+            run(LawsonDopri5(), _N_STAGES8 - _N_STAGES5),
+            run(LawsonDopri8(), 0),
+            None,
+        )
+        dense_info = dict(y0=y0, y1=c1, k=k, flow=args.flow, edge=edge)
+        return y1, err, dense_info, g1, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return args.vector_field(t0, y0)

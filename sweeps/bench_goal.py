@@ -35,7 +35,10 @@ from _baselines import paper_rk4  # noqa: E402
 SETTINGS = {
     "g1c1_5k": [("lawson8", 1e-9), ("lawson5", 3e-10), ("lawson5", 1e-9)],
     "g1c2_5k": [("lawson8", 1e-9), ("dopri8", 1e-9), ("lawson5", 1e-9)],
-    "g3_5k": [("lawson8", 3e-10), ("lawson5", 3e-11), ("lawson5", 1e-9)],
+    "g3_5k": [
+        ("lawson85", 1.5e-10), ("lawson8", 2e-10), ("lawson8", 3e-10),
+        ("lawson5", 3e-11), ("lawson5", 1e-9),
+    ],  # fmt: skip
 }
 
 
@@ -77,12 +80,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=7, help="timed rounds (default 7)")
     ap.add_argument("--smoke", action="store_true", help="1 round, 0.05 s horizons")
+    ap.add_argument("--cases", default=",".join(SETTINGS), help="comma-separated keys")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", category=RuntimeWarning, module="scipy")
     rounds = 1 if args.smoke else args.rounds
     cases = {c.key: c for c in W.FULL_CASES}
     print(f"{rounds} rounds; ratio = paper's scheme / pidjax, medians (per-round range)")
-    for key, settings in SETTINGS.items():
+    for key in args.cases.split(","):
+        settings = SETTINGS[key]
         case = replace(cases[key], t_end=0.05) if args.smoke else cases[key]
         rows = run_case(case, settings, rounds)
         paper_res = rows[0][2]
@@ -92,7 +97,7 @@ def main(argv=None):
                 print(f"  paper's scheme      {t:.4f} s  residual {res:.2e}")
                 continue
             matched = "matched" if res <= paper_res else "not matched"
-            print(f"  pidjax {label:14s} {t:.4f} s  residual {res:.2e} ({matched})  "
+            print(f"  pidjax {label:16s} {t:.4f} s  residual {res:.2e} ({matched})  "
                   f"x{ratio:.1f} ({lo:.1f} - {hi:.1f})", flush=True)  # fmt: skip
 
 

@@ -744,6 +744,7 @@ def write_markdown(path, results, meta):
 STYLE = {
     "pidjax lawson5": ("C0", "o"),
     "pidjax lawson8": ("C7", "h"),
+    "pidjax lawson85": ("C8", "p"),
     "pidjax dopri5": ("C1", "s"),
     "pidjax tsit5": ("C2", "^"),
     "pidjax dopri8": ("C3", "D"),
