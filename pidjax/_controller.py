@@ -1,6 +1,6 @@
 """Contact-aware adaptive step control: long steps in free flight, no missed impacts.
 
-A PI controller on a nondimensional error norm, plus three event rules that
+A PI controller on a nondimensional error norm, plus event rules that
 follow from the problem's measured failure modes:
 
 1. *The shock pulse is a step boundary.* No step crosses t0, so an adaptive
@@ -17,7 +17,16 @@ follow from the problem's measured failure modes:
    (gap > 0 at its start, <= 0 at its end) further than two entry steps past
    the linearly interpolated onset, it is rejected and retried to end one entry
    step past the onset, whatever the error estimate said (high-order stages
-   can all miss a contact that only the last one sees).
+   can all miss a contact that only the last one sees); if the retry would
+   be mostly free flight, it lands at the onset first.
+4. *Land on the friction kink* (2D, with `kink_coeff`): where the normal
+   force of a separating contact changes sign, `mu |N|` has a kink; the
+   step lands on its predicted time as on an onset.
+
+With an exact free flight (`exact_free_flight`, the Lawson solvers) a step
+after a zero-error one, or from a state with every contact open, goes
+straight to the earliest possible onset (rule 2) instead of growing by the
+PI factor.
 
 The error norm is the maximum over channels of |error| / scale / tol, with the
 scales of `Model*.error_scales`: positions against the largest Hertz overlap,
@@ -172,13 +181,13 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             # size where ~0.75 met the tolerance (traced on lawson8 runs).
             retry = self.safety * inv ** (1.0 / self.reject_order)
             factor = jnp.where(keep_err, factor, retry)
-        # With `exact_free_flight` (the Lawson solvers): a step in free
-        # flight (after the pulse, no contact closed at
-        # any stage) integrates a vanishing interaction: its error estimate is
-        # exactly zero and its flow exact. Its successor may then grow to
-        # whatever the event rules allow, not by the PI factor (at most ~14
-        # per step from a zero error: from a nanosecond exit step 7 steps to
-        # the next onset; most of the free-flight attempts of a 3-granule run).
+        # With `exact_free_flight` (the Lawson solvers): a step in free flight
+        # (after the pulse, no contact closed at any stage) integrates a
+        # vanishing interaction, so its error estimate is exactly zero and its
+        # flow exact. Its successor may then grow to whatever the event rules
+        # allow, not by the PI factor (at most ~14 per step from a zero error:
+        # from a nanosecond exit step, 7 steps to the next onset; most of the
+        # free-flight attempts of a 3-granule run).
         factor = jnp.clip(
             factor,
             jnp.where(keep_err, 1.0, self.factormin),

@@ -35,10 +35,15 @@ from _baselines import paper_rk4  # noqa: E402
 SETTINGS = {
     "g1c1_5k": [("lawson8", 1e-9), ("lawson5", 3e-10), ("lawson5", 1e-9)],
     "g1c2_5k": [("lawson8", 1e-9), ("dopri8", 1e-9), ("lawson5", 1e-9)],
+    # lawson85 tol 1.5e-10: the largest tolerance whose residual stayed below
+    # the paper's (5.2e-11) over 8 shock amplitudes 4.8-5.2 kN (max 3.6e-11).
     "g3_5k": [
-        ("lawson85", 1.5e-10), ("lawson8", 2e-10), ("lawson8", 3e-10),
-        ("lawson5", 3e-11), ("lawson5", 1e-9),
-    ],  # fmt: skip
+        ("lawson85", 1.5e-10),
+        ("lawson8", 2e-10),
+        ("lawson8", 3e-10),
+        ("lawson5", 3e-11),
+        ("lawson5", 1e-9),
+    ],
 }
 
 

@@ -119,7 +119,9 @@ def test_steps_land_on_the_friction_kink():
     assert np.median(q0) > 10.0, np.quantile(q0, [0.5, 0.9])
 
 
-@pytest.mark.parametrize("n", [1, 3])
+# The 3-granule case is slow (25 s); 2D lawson85 also runs in the hard cases
+# and the contact-physics tests, which take every solver.
+@pytest.mark.parametrize("n", [1, pytest.param(3, marks=pytest.mark.slow)])
 def test_lawson85_agrees_with_lawson8(n):
     # The mixed solver against lawson8 at tol 1e-12, before chaos separates
     # runs (0.1 s): PS and granule velocities agree, the residual is small.
