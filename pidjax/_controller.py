@@ -80,6 +80,9 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         exact_free_flight: the solver's free flight is exact (Lawson): after
             a step with zero error, or where every contact is open, the next
             step may grow to what the event rules allow.
+        land_first, land_short: a rejected entry whose retry would fly free
+            for more than `land_first` of its in-contact part is retried to
+            `land_short` of the way to the onset instead (rule 3).
     """
 
     tol: jax.Array
@@ -97,6 +100,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     exact_free_flight: bool = False
     marches: int = 2
     kink_fraction: float = 1e-4
+    land_first: float = 0.1
+    land_short: float = 0.999
     exit_fraction: float = 0.6
     contact_fraction: float = 0.1
     safety: float = 0.9
@@ -241,8 +246,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # after a long free flight; the same step started at the onset: 7.5).
         x_step = kappa_x * tc_x
         free_part = t_x - t0
-        land_first = onset & (free_part > _LAND_FIRST * x_step)
-        target = jnp.where(land_first, t0 + _LAND_SHORT * free_part, t_x + x_step)
+        lands = onset & (free_part > self.land_first * x_step)
+        target = jnp.where(lands, t0 + self.land_short * free_part, t_x + x_step)
         retry = jnp.min(jnp.where(cross, target - t0, jnp.inf), initial=jnp.inf)
         # A wildly wrong candidate (err far above 1) says nothing reliable about
         # event times or accelerations: then shrink by the PI factor alone.
@@ -373,12 +378,6 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         prev_inv = jnp.where(keep, jnp.where(inv > 0, inv, 1.0), prev_inv)
         state = (prev_inv, kappa_in, kappa_out, impacts, max_overlap, max_speed)
         return keep, tn, tn + dt, False, state, result
-
-
-# Rejected entries: land first where the free flight exceeds this fraction
-# of the entry step, and then this fraction of the way to the onset.
-_LAND_FIRST = 0.1
-_LAND_SHORT = 0.999
 
 
 def _first_root(g, w, a):

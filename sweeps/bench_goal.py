@@ -9,11 +9,13 @@ setting it prints the median wall time, the energy residual (pidjax counts as
 matched only where it is <= the paper's), the ratio of the medians and the
 range of the per-round ratios.
 
-The pidjax settings are the matched ones of the committed work-precision run
-(`docs/work_precision.md`: the fastest at the paper's residual) and the
-default, lawson5 at tol 1e-9.
+The pidjax settings: for 1 granule the matched ones of a work-precision run
+(`docs/work_precision.md`: the fastest at the paper's residual); for 3
+granules lawson85 at the largest tolerance whose residual stayed below the
+paper's over 8 shock amplitudes (`sweeps/bench_ensemble.py`), and lawson8 and
+lawson5 beside it; and the default, lawson5 at tol 1e-9.
 
-    python sweeps/bench_goal.py              # 7 rounds, ~2 min
+    python sweeps/bench_goal.py              # 7 rounds, ~3 min
     python sweeps/bench_goal.py --smoke      # 1 round, short horizons (tests)
 """
 

@@ -53,3 +53,14 @@ def test_bench_ab_smoke():
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert "new / base: time x" in res.stdout
+
+
+def test_bench_ensemble_smoke():
+    """The ensemble benchmark prints one line per tolerance."""
+    res = subprocess.run(
+        [sys.executable, str(SWEEPS / "bench_ensemble.py"), "lawson5", "1e-8,1e-9",
+         "--smoke"],
+        capture_output=True, text=True, cwd=SWEEPS, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count("lawson5 tol") == 2, res.stdout
