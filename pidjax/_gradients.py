@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax._adjoint import _inner_loop, _outer_loop
 
-from ._contact import _safe_pow, normal_force
+from ._contact import _safe_pow, _tanh, normal_force
 from ._controller import ContactAwareController
 from ._dynamics import (
     FlatModel,
@@ -151,11 +151,11 @@ class _ImpulseModel(eqx.Module):
         return self.flat.flow(yt, h)
 
     def contact_gaps(self, yt):
-        return self.model.contact_gaps(self.to_physical_tree(yt))
+        return self.model.contact_gaps(self._kinematic(yt))
 
     def gap_acceleration_bound(self, y0, y1, h):
         return self.model.gap_acceleration_bound(
-            self.to_physical_tree(y0), self.to_physical_tree(y1), h
+            self._kinematic(y0), self._kinematic(y1), h
         )
 
     def error_scales(self):
@@ -210,6 +210,13 @@ class ImpulseFlatModel(_ImpulseModel):
         """Physical (z', v) of a transformed state pytree."""
         imp, r_z, _ = self._impulses(s)
         return s.z_dot + r_z / self.scene.ps.m, s.vel + imp / self.scene.masses
+
+    def _kinematic(self, yt):
+        """Physical positions and velocities of a flat transformed state; the
+        ledger channels left transformed (the gaps and the controller need no
+        more, and the ledger's map costs a candidate pass)."""
+        s = self.flat.unravel(yt)
+        return eqx.tree_at(lambda t: (t.z_dot, t.vel), s, self._velocities(s))
 
     def to_physical_tree(self, yt):
         s = self.flat.unravel(yt)
@@ -316,7 +323,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         gamma = mat.alpha_n * jnp.sqrt(m_eff * A)
         Q = 0.8 * gamma * _safe_pow(delta, 1.25)
         x = Q * self._inv_q_cap()
-        P = mat.mu * (Q / (1.0 + x)) * jnp.tanh(mat.k_s * sigma)
+        P = mat.mu * (Q / (1.0 + x)) * _tanh(mat.k_s * sigma)
         imp, r_z, ang = assemble_contacts(
             -(Q[:, None] * normal + P[:, None] * tangent), P, self.scene.radii
         )
@@ -357,6 +364,12 @@ class ImpulseFlatModel2D(_ImpulseModel):
                 s.spin + ang / self.model.inertia,
             ),
         )
+
+    def _kinematic(self, yt):
+        """As `ImpulseFlatModel._kinematic`."""
+        s = self.flat.unravel(yt)
+        imp, r_z, ang, *_ = self._impulses(s)
+        return self._physical(s, imp, r_z, ang)
 
     def to_physical_tree(self, yt):
         s = self.flat.unravel(yt)
@@ -421,7 +434,11 @@ class ImpulseFlatModel2D(_ImpulseModel):
         g = self.model.interaction(t, y)  # physical rates, full forces
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, mat.alpha_n)
-        elastic = A * _safe_pow(delta, 1.5)
+        # A delta^(3/2) by a square root, as `normal_force` (a power is an exp
+        # and a log).
+        touching = delta > 0
+        safe = jnp.where(touching, delta, 1.0)
+        elastic = A * jnp.where(touching, safe * jnp.sqrt(safe), 0.0)
         S = self._slip_jacobian(tangent)
         inv_mass = jnp.concatenate(
             [
@@ -430,15 +447,15 @@ class ImpulseFlatModel2D(_ImpulseModel):
                 1.0 / self.model.inertia,
             ]
         )
-        th_s = jnp.tanh(mat.k_s * slip)
-        th_sigma = jnp.tanh(mat.k_s * sigma)
+        th_s = _tanh(mat.k_s * slip)
+        th_sigma = _tanh(mat.k_s * sigma)
         # tanh(k s) - tanh(k sigma) without cancellation: s - sigma is the slip
         # of the impulse velocities, S times them, O(Q).
         kick = jnp.concatenate(
             [jnp.reshape(r_z / ps.m, (1,)), (imp / sc.masses[:, None]).reshape(-1),
              ang / self.model.inertia]
         )  # fmt: skip
-        d_th = jnp.tanh(mat.k_s * (S @ kick)) * (1 - th_s * th_sigma)
+        d_th = _tanh(mat.k_s * (S @ kick)) * (1 - th_s * th_sigma)
         f_free = (
             mat.mu * th_s * elastic
             + mat.mu * th_s * (jnp.abs(nf.total) - nf.total)
@@ -573,6 +590,11 @@ def _event_in_step(model, t, y, h, overlap_floor, speed_floor):
     the smallest positive root is the predicted event. Resting touches (gap
     and rate below the floors) are not events. Returns (s, found).
     """
+    # The gaps' second derivative from the physical state and the physical
+    # vector field: the same function of the state as along the transformed
+    # one (the same ODE solution), without the impulse model's friction solve.
+    if isinstance(model, _ImpulseModel):
+        y, model = jax.flatten_util.ravel_pytree(model._kinematic(y))[0], model.flat
     f = model.vector_field(t, y)
     (g, r), (_, a) = jax.jvp(model.contact_gaps, (y,), (f,))
     disc = r**2 - 2.0 * a * g
@@ -622,7 +644,12 @@ def _solve_ad(
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     cls = TangentController if track_events else ContactAwareController
-    extra = {"kappa_max": kappa_max} if track_events else {}
+    # Exact free flight (LawsonDopri5): after a zero-error step, or where every
+    # contact is open, the next step goes straight to the next possible onset
+    # (`ContactAwareController`), as in `simulate`.
+    extra = {"exact_free_flight": True}
+    if track_events:
+        extra["kappa_max"] = kappa_max
     controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin, cls, **extra)
     controller = _stop(controller)
     sol = diffrax.diffeqsolve(

@@ -9,6 +9,14 @@ run by run, so the drift hits both alike. Prints, per tolerance, the medians,
 the step attempts, the time per attempt and the ratios new / base.
 
     python sweeps/bench_ab.py HEAD~1 --granules 3 --t-end 2 --tols 1e-9,1e-10
+
+`--run simulate_ad` times the gradient solve's forward run instead
+(`pidjax.simulate_ad`, forward mode, r_pid of `metrics`), `--run jvp` its
+value and forward-mode derivative in the clearance d0 (`jax.jvp`); both also
+time the working tree's `simulate` at the same tolerance in the same rounds
+and print the ratio to it (issue 7's "value-and-grad against a forward run").
+
+    python sweeps/bench_ab.py HEAD --granules 3 --t-end 0.3 --tols 1e-9 --run jvp
 """
 
 import argparse
@@ -17,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import typing
 from pathlib import Path
 
 import jax
@@ -48,6 +57,7 @@ def main(argv=None):
     ap.add_argument("--tols", default="1e-9,1e-10,1e-11", help="comma-separated")
     ap.add_argument("--solver", default="lawson5")
     ap.add_argument("--reps", type=int, default=9, help="timed runs of each (default 9)")
+    ap.add_argument("--run", choices=RUNS, default="simulate", help="what to time")
     ap.add_argument("--smoke", action="store_true", help="tiny run (tests)")
     args = ap.parse_args(argv)
     if args.smoke:
@@ -61,24 +71,20 @@ def main(argv=None):
               f"{args.solver}; base = {args.rev}, new = working tree")  # fmt: skip
         for tol in (float(x) for x in args.tols.split(",")):
             runs = {}
-            for name, mod in (("base", base), ("new", pidjax)):
-                scene = mod.paper_scene(args.granules, 1)
-
-                def run(mod=mod, scene=scene, tol=tol):
-                    return mod.simulate(
-                        scene, F0=args.F0, t_end=args.t_end, tol=tol, fs=500.0,
-                        solver=args.solver,
-                    )  # fmt: skip
-
+            versions = [("base", base, args.run), ("new", pidjax, args.run)]
+            if args.run != "simulate":
+                versions.append(("simulate", pidjax, "simulate"))
+            for name, mod, what in versions:
+                run = _runner(mod, what, args, tol)
                 sol = run()
-                jax.block_until_ready(sol.z)
+                jax.block_until_ready(sol)
                 attempts = int(sol.stats.steps) + int(sol.stats.rejected_steps)
                 runs[name] = (run, [], attempts, float(sol.energy_residual))
             for _ in range(args.reps):
-                for name in ("base", "new"):
+                for name in runs:
                     run, times, *_ = runs[name]
                     t = time.perf_counter()
-                    jax.block_until_ready(run().z)
+                    jax.block_until_ready(run())
                     times.append(time.perf_counter() - t)
             out = {}
             for name, (_, times, attempts, residual) in runs.items():
@@ -91,6 +97,54 @@ def main(argv=None):
             a_ratio = out["new"][2] / out["base"][2]
             print(f"  tol {tol:g} new / base: time x{t_ratio:.3f}, "
                   f"per attempt x{a_ratio:.3f}", flush=True)  # fmt: skip
+            if "simulate" in out:
+                print(f"  tol {tol:g} {args.run} / simulate: base "
+                      f"x{out['base'][0] / out['simulate'][0]:.2f}, new "
+                      f"x{out['new'][0] / out['simulate'][0]:.2f}", flush=True)  # fmt: skip
+
+
+RUNS = ("simulate", "simulate_ad", "jvp")
+
+
+def _runner(mod, what, args, tol):
+    """A compiled run of `mod` (a pidjax package) returning an object with
+    `stats` and `energy_residual`: the `Solution` for "simulate" and
+    "simulate_ad" (then with r_pid computed from it); for "jvp" the value
+    and derivative of r_pid in d0, with the stats of the tangent solve."""
+    if what == "simulate":
+        scene = mod.paper_scene(args.granules, 1)
+        return lambda: mod.simulate(
+            scene, F0=args.F0, t_end=args.t_end, tol=tol, fs=500.0, solver=args.solver
+        )
+
+    def r_pid(d0):
+        scene = mod.paper_scene(args.granules, 1, d0=d0)
+        sol = mod.simulate_ad(scene, F0=args.F0, t_end=args.t_end, tol=tol, fs=500.0)
+        return mod.metrics(sol)["r_pid"], _Run(sol.stats, sol.energy_residual, None)
+
+    d0 = jax.numpy.asarray(DEFAULT_D0[args.granules])
+    if what == "simulate_ad":
+        f = jax.jit(
+            lambda x: (lambda v, run: _Run(run.stats, run.energy_residual, v))(*r_pid(x))
+        )
+        return lambda: f(d0)
+
+    def value_and_tangent(x):
+        value, tangent, run = jax.jvp(r_pid, (x,), (jax.numpy.ones_like(x),), has_aux=True)
+        return _Run(run.stats, run.energy_residual, (value, tangent))
+
+    f = jax.jit(value_and_tangent)
+    return lambda: f(d0)
+
+
+# The paper's clearances (Tables 3 and 4) [m].
+DEFAULT_D0 = {1: 0.4e-3, 2: 6.0e-3, 3: 7.0e-3, 5: 7.0e-3, 8: 5.0e-3}
+
+
+class _Run(typing.NamedTuple):
+    stats: object
+    energy_residual: object
+    out: object
 
 
 if __name__ == "__main__":

@@ -40,8 +40,15 @@ def grad1(params, mode="forward", measures=M1 + ("E_in",)):
 def central_fd(values, p0, name, measures, rel_steps):
     """Central differences of `values(params) -> dict` in `name`, by step halving.
 
-    Returns measure -> (estimate, disagreement of the two best-agreeing
-    successive steps, relative).
+    Returns measure -> (estimate, disagreement of the three best-agreeing
+    successive steps, relative: the larger of their two successive gaps).
+
+    Three, not two: below the steps where the differences are resolved they
+    are noise (the adaptive grid moves the values by ~1e-9), and among 13
+    noisy pairs two can agree by chance. Measured on the 3-granule stack,
+    d r_pid / d d0: the estimates at relative steps 4.9e-7 and 2.4e-7 agreed
+    to 2e-6 at 18.3849, 0.4 % below the resolved 18.4583 of steps 1e-3 ..
+    2.5e-4 (which agree to 7e-6), and the pair won.
     """
     ests = []
     for r in rel_steps:
@@ -53,8 +60,9 @@ def central_fd(values, p0, name, measures, rel_steps):
     for m in measures:
         d = np.array([e[m] for e in ests])
         gaps = np.abs(np.diff(d)) / np.maximum(np.abs(d[1:]), 1e-300)
-        k = int(np.argmin(gaps))
-        out[m] = (d[k + 1], gaps[k])
+        spread = np.maximum(gaps[:-1], gaps[1:])  # over steps k, k + 1, k + 2
+        k = int(np.argmin(spread))
+        out[m] = (d[k + 1], spread[k])
     return out
 
 

@@ -45,14 +45,17 @@ def test_script_smoke(name, tmp_path):
                 assert r["residual"] < 1e-7 and r["steps"] > 0 and r["peak_MiB"] > 0
 
 
-def test_bench_ab_smoke():
-    """The in-process A/B benchmark imports a git revision beside the tree."""
+@pytest.mark.parametrize("run", ["simulate", "jvp"])
+def test_bench_ab_smoke(run):
+    """The in-process A/B benchmark imports a git revision beside the tree;
+    `--run jvp` also times `simulate` and prints the ratio to it."""
     res = subprocess.run(
-        [sys.executable, str(SWEEPS / "bench_ab.py"), "HEAD", "--smoke"],
+        [sys.executable, str(SWEEPS / "bench_ab.py"), "HEAD", "--smoke", "--run", run],
         capture_output=True, text=True, cwd=SWEEPS, timeout=900,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert "new / base: time x" in res.stdout
+    assert ("jvp / simulate: base x" in res.stdout) == (run == "jvp"), res.stdout
 
 
 def test_bench_ensemble_smoke():
