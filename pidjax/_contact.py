@@ -47,6 +47,15 @@ def _safe_pow(delta: Array, p: float) -> Array:
     """
     pos = delta > 0
     safe = jnp.where(pos, delta, 1.0)
+    quarters = 4.0 * p
+    if quarters == int(quarters) and 0 < quarters <= 8:
+        # Quarter powers (the contact law's 1/4, 5/4, 3/2) by square roots: a
+        # general power is an exp and a log per element.
+        whole, rest = divmod(int(quarters), 4)
+        root = jnp.sqrt(safe)
+        value = {0: 1.0, 1: jnp.sqrt(root), 2: root, 3: root * jnp.sqrt(root)}[rest]
+        value = value * safe**whole if whole else value
+        return jnp.where(pos, value, 0.0)
     return jnp.where(pos, safe**p, 0.0)
 
 

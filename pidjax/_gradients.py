@@ -42,8 +42,8 @@ so that last-bit round-off rarely moves it) must come out the same as the
 forward pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
 3.4e-3 before both measures, docs/gradients.md).
 Forward mode is the cheaper for few parameters (docs/gradients.md: 1
-granule, 10 s, 3.4x the forward run for 1 parameter, 6.6x for 3, reverse
-mode 13.6x; 3 granules, 0.3 s, 14x, 32x and 34x).
+granule, 10 s, 3.4x the forward run for 1 parameter, 6.9x for 3, reverse
+mode 12.7x; 3 granules, 0.3 s, 12x, 24x and 38x).
 
 Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
 the horizon and impact count (`gradient_growth`, docs/figures/

@@ -300,3 +300,24 @@ def test_controller_contact_time_is_hertz():
     for row, speeds in zip(got, (v, v[::-1])):
         want = np.asarray(pidjax.hertz_contact_time(m_eff, R_eff, E_eff, speeds))
         np.testing.assert_allclose(row, want, rtol=1e-13)
+
+
+@pytest.mark.parametrize("p", [0.25, 1.25, 1.5, 2.5, 0.3])
+def test_safe_pow_matches_power_with_finite_gradient_at_onset(p):
+    # `_safe_pow` (the impulse models' delta^(5/4)) takes quarter powers by
+    # square roots: equal to `**` to round-off, with the derivative p x^(p-1),
+    # zero (and finite) at and below the onset.
+    import jax
+    import jax.numpy as jnp
+
+    from pidjax._contact import _safe_pow
+
+    x = np.concatenate([np.geomspace(1e-12, 1e-2, 200), [0.0, -1e-6]])
+    pos = x > 0
+    ref = np.where(pos, np.abs(x) ** p, 0.0)
+    v = np.asarray(_safe_pow(jnp.asarray(x), p))
+    assert np.all(np.abs(v - ref) <= 4e-16 * ref)
+    d = np.asarray(jax.vmap(jax.grad(lambda t: _safe_pow(t, p)))(jnp.asarray(x)))
+    dref = np.where(pos, p * np.where(pos, np.abs(x), 1.0) ** (p - 1), 0.0)
+    assert np.all(np.isfinite(d))
+    assert np.all(np.abs(d - dref) <= 4e-16 * np.abs(dref))
