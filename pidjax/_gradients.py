@@ -592,7 +592,8 @@ def _event_in_step(model, t, y, h, overlap_floor, speed_floor):
     """
     # The gaps' second derivative from the physical state and the physical
     # vector field: the same function of the state as along the transformed
-    # one (the same ODE solution), without the impulse model's friction solve.
+    # one (the same ODE solution), without the impulse model's friction solve
+    # (3 granules, 0.3 s: the same steps and r_pid as along the transformed one).
     if isinstance(model, _ImpulseModel):
         y, model = jax.flatten_util.ravel_pytree(model._kinematic(y))[0], model.flat
     f = model.vector_field(t, y)

@@ -108,9 +108,9 @@ RUNS = ("simulate", "simulate_ad", "jvp")
 
 def _runner(mod, what, args, tol):
     """A compiled run of `mod` (a pidjax package) returning an object with
-    `stats` and `energy_residual`: the `Solution` for "simulate" and
-    "simulate_ad" (then with r_pid computed from it); for "jvp" the value
-    and derivative of r_pid in d0, with the stats of the tangent solve."""
+    `stats` and `energy_residual`: the `Solution` for "simulate"; for
+    "simulate_ad" a `_Run` with r_pid [%]; for "jvp" a `_Run` with r_pid and
+    its derivative in d0 [%/m] (the stats those of the tangent solve)."""
     if what == "simulate":
         scene = mod.paper_scene(args.granules, 1)
         return lambda: mod.simulate(
