@@ -434,11 +434,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         g = self.model.interaction(t, y)  # physical rates, full forces
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self.model._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, mat.alpha_n)
-        # A delta^(3/2) by a square root, as `normal_force` (a power is an exp
-        # and a log).
-        touching = delta > 0
-        safe = jnp.where(touching, delta, 1.0)
-        elastic = A * jnp.where(touching, safe * jnp.sqrt(safe), 0.0)
+        elastic = A * _safe_pow(delta, 1.5)
         S = self._slip_jacobian(tangent)
         inv_mass = jnp.concatenate(
             [

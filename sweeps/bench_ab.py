@@ -20,6 +20,7 @@ and print the ratio to it (issue 7's "value-and-grad against a forward run").
 """
 
 import argparse
+import importlib
 import statistics
 import subprocess
 import sys
@@ -122,23 +123,24 @@ def _runner(mod, what, args, tol):
         sol = mod.simulate_ad(scene, F0=args.F0, t_end=args.t_end, tol=tol, fs=500.0)
         return mod.metrics(sol)["r_pid"], _Run(sol.stats, sol.energy_residual, None)
 
-    d0 = jax.numpy.asarray(DEFAULT_D0[args.granules])
-    if what == "simulate_ad":
-        f = jax.jit(
-            lambda x: (lambda v, run: _Run(run.stats, run.energy_residual, v))(*r_pid(x))
-        )
-        return lambda: f(d0)
+    def value(x):
+        v, run = r_pid(x)
+        return run._replace(out=v)
 
     def value_and_tangent(x):
-        value, tangent, run = jax.jvp(r_pid, (x,), (jax.numpy.ones_like(x),), has_aux=True)
-        return _Run(run.stats, run.energy_residual, (value, tangent))
+        v, tangent, run = jax.jvp(r_pid, (x,), (jax.numpy.ones_like(x),), has_aux=True)
+        return run._replace(out=(v, tangent))
 
-    f = jax.jit(value_and_tangent)
+    f = jax.jit(value if what == "simulate_ad" else value_and_tangent)
+    d0 = jax.numpy.asarray(_paper_d0(mod, args.granules))
     return lambda: f(d0)
 
 
-# The paper's clearances (Tables 3 and 4) [m].
-DEFAULT_D0 = {1: 0.4e-3, 2: 6.0e-3, 3: 7.0e-3, 5: 7.0e-3, 8: 5.0e-3}
+def _paper_d0(mod, granules):
+    """The paper's clearance d0 [m] of a scene (Tables 3 and 4, as `paper_scene`)."""
+    tables = importlib.import_module(mod.__name__ + "._scene")
+    row = tables._TABLE3.get(granules) or tables._TABLE4[granules]
+    return row[2]
 
 
 class _Run(typing.NamedTuple):

@@ -39,11 +39,15 @@ def main(argv=None):
     points = []
     for tol in (float(x) for x in args.tols.split(",")):
         rows = []
-        for F0 in np.linspace(4.8e3, 5.2e3, args.amplitudes):
-            kw = dict(F0=F0, t_end=args.t_end, tol=tol, fs=500.0, solver=args.solver)
-            sol = pidjax.simulate(scene, **kw)  # compiles on the first amplitude
+        amplitudes = np.linspace(4.8e3, 5.2e3, args.amplitudes)
+        run = lambda F0, tol=tol: pidjax.simulate(  # noqa: E731
+            scene, F0=F0, t_end=args.t_end, tol=tol, fs=500.0, solver=args.solver
+        )
+        jax.block_until_ready(run(amplitudes[0]).z)  # compiles (F0 is traced)
+        for F0 in amplitudes:
             t = time.perf_counter()
-            jax.block_until_ready(pidjax.simulate(scene, **kw).z)
+            sol = run(F0)
+            jax.block_until_ready(sol.z)
             wall = time.perf_counter() - t
             attempts = int(sol.stats.steps) + int(sol.stats.rejected_steps)
             rows.append(
