@@ -34,6 +34,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _fastmath
+
 # Dimensionless Hertz contact time for alpha_n = 0: t_c = HERTZ_TIME * (m_eff^2 /
 # (R_eff E_eff^2 v))^(1/5) (Johnson 1985, Sect. 11.4).
 HERTZ_TIME = 2.8683
@@ -148,7 +150,7 @@ def _tanh(x: Array) -> Array:
     and clipped at |x| = 20, where tanh is 1 to float64 precision, so exp
     cannot overflow.
     """
-    t = 1.0 - 2.0 / (jnp.exp(2.0 * jnp.minimum(jnp.abs(x), 20.0)) + 1.0)
+    t = 1.0 - 2.0 / (_fastmath.exp(2.0 * jnp.minimum(jnp.abs(x), 20.0)) + 1.0)
     return jnp.where(x < 0, -t, t)
 
 

@@ -48,7 +48,8 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 
-from ._contact import hertz_contact_time
+from . import _fastmath
+from ._contact import HERTZ_TIME, hertz_contact_time
 
 
 def _max_scaled(err, scales):
@@ -149,13 +150,18 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         """Hertz contact time [s] of every candidate at closing speed `speed`
         [m/s] (floored), `speed` of shape (..., candidates).
 
-        `hertz_contact_time` as `unit * v^(-1/5)`, with the power as one exp
-        and one log: `**` was half the cost of this controller (3 granules:
-        0.9 of 1.7 us per step attempt).
+        `hertz_contact_time` as `HERTZ_TIME (q / v)^(1/5)`, `q = m_eff^2 /
+        (R_eff E_eff^2)`, the power as one exp and two logs (`_fastmath`, in
+        one vectorised op of its own, `fused_apart`): `**` was half the cost
+        of this controller (3 granules: 0.9 of 1.7 us per step attempt).
         """
-        unit = hertz_contact_time(self.m_eff, self.R_eff, self.E_eff, 1.0)
+        q = self.m_eff**2 / (self.R_eff * self.E_eff**2)
         speed = jnp.maximum(speed, self.speed_floor)
-        return unit * jnp.exp(-0.2 * jnp.log(speed))
+
+        def tc(v):
+            return HERTZ_TIME * _fastmath.exp(0.2 * (_fastmath.log(q) - _fastmath.log(v)))
+
+        return _fastmath.fused_apart(tc, speed)
 
     def adapt_step_size(
         self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
@@ -177,14 +183,15 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # 21 786 at 1e-10 with order 5; ad-hoc runs); the delta^(1/4) damping
         # term caps the order the steps see in contact anyway.
         order = 5.0
-        factor = self.safety * inv ** ((self.pcoeff + self.icoeff) / order)
-        factor = factor * prev_inv ** (-self.pcoeff / order)
+        pw = _fastmath.power  # `**` is a libm call per use
+        factor = self.safety * pw(inv, (self.pcoeff + self.icoeff) / order)
+        factor = factor * pw(prev_inv, -self.pcoeff / order)
         if self.reject_order is not None:
             # A rejected step shrinks by the error law of its tableau's order
             # (err ~ h^(q)): in the bulk of a contact Dopri8's error grows as
             # h^9, and the order-5 factor cut a rejected step to ~0.6 of its
             # size where ~0.75 met the tolerance (traced on lawson8 runs).
-            retry = self.safety * inv ** (1.0 / self.reject_order)
+            retry = self.safety * pw(inv, 1.0 / self.reject_order)
             factor = jnp.where(keep_err, factor, retry)
         # With `exact_free_flight` (the Lawson solvers): a step in free flight
         # (after the pulse, no contact closed at any stage) integrates a
@@ -229,7 +236,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # grows or shrinks with the error it made.
         # The damping term ~ delta^(1/4) delta' makes the error of a step that
         # spends a time tau inside grow like tau^(5/4): adjust with exponent 4/5.
-        adjust = jnp.clip(0.5 * inv**0.8, 0.1, 2.0)
+        adjust = jnp.clip(0.5 * _fastmath.power(inv, 0.8), 0.1, 2.0)
         kappa_in = jnp.where(
             jnp.any(onset), jnp.clip(kappa_in * adjust, 1e-5, 0.2), kappa_in
         )
@@ -344,7 +351,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             # short of it while it is further than a small crossing step,
             # then across it by that step. delta' hardly changes there
             # (N = 0 means no acceleration), so the prediction is good.
-            d_k = jnp.exp(0.8 * jnp.log(jnp.maximum(self.kink_coeff * rn, 1e-300)))
+            d_k = _fastmath.power(jnp.maximum(self.kink_coeff * rn, 1e-300), 0.8)
             g_s = gn + d_k  # < 0 while N > 0
             pre = separating & (self.kink_coeff > 0) & (g_s < 0)
             root_s = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * g_s, 0.0))
@@ -397,6 +404,13 @@ def _quantize(dt):
     0.05 s: d r_ps / d d0 3e-4 .. 8 % off forward mode, d r_pid / d d0 up to
     2.7x on a frozen grid with 4 checkpoints, depending on the number of
     checkpoints; 4e-13 there with this rounding). Costs at most 6e-8 of a step.
+    Done on the bits (float64: the low 28 of the 52 fraction bits cleared),
+    which for dt >= 0 is `floor(dt / q) q` with `q = 2^(floor(log2 dt) - 24)`
+    without a libm call; not differentiable (dt is a constant of the step).
     """
-    q = jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(dt, 1e-300))) - 24.0)
-    return jnp.floor(dt / q) * q
+    dt = jax.lax.stop_gradient(dt)
+    if jnp.result_type(dt) != jnp.float64:
+        q = jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(dt, 1e-300))) - 24.0)
+        return jnp.floor(dt / q) * q
+    bits = jax.lax.bitcast_convert_type(dt, jnp.int64)
+    return jax.lax.bitcast_convert_type(bits & ~((1 << 28) - 1), jnp.float64)

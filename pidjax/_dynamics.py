@@ -38,6 +38,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
+from . import _fastmath
 from ._contact import (
     effective_modulus,
     friction_magnitude,
@@ -103,19 +104,32 @@ class HalfSineShock(eqx.Module):
 
     def __call__(self, t):
         """Force at time t [s] -> [N]."""
-        return jnp.where(t < self.t0, self.F0 * jnp.sin(jnp.pi / self.t0 * t), 0.0)
+        # The phase is clipped at pi so that its sine stays in range after the pulse.
+        phase = jnp.pi / self.t0 * jnp.minimum(t, self.t0)
+        return jnp.where(t < self.t0, self.F0 * _fastmath.sincos(phase)[0], 0.0)
 
 
-def ps_free_flow(z, z_dot, h, m, K, C):
+def ps_flow_factors(h, m, K, C):
+    """`(e^(-beta h), cos(omega_d h), sin(omega_d h))` of the unforced PS over
+    durations h [s] (any shape; beta = C / 2m [1/s], omega_d the damped
+    frequency [rad/s]): what `ps_free_flow` needs of h. Computing them for all
+    of a step's stage durations at once vectorises the exp and sincos."""
+    beta = C / (2.0 * m)
+    wd = jnp.sqrt(K / m - beta**2)
+    s, c = _fastmath.sincos(wd * h)
+    return _fastmath.exp(-beta * h), c, s
+
+
+def ps_free_flow(z, z_dot, h, m, K, C, factors=None):
     """Exact flow of the unforced PS `m z'' + C z' + K z = 0` over time h [s].
 
     Underdamped (checked when the scene is built). Works for negative h.
+    `factors`: `ps_flow_factors(h, m, K, C)` if already computed.
     """
     beta = C / (2.0 * m)
     w0sq = K / m
     wd = jnp.sqrt(w0sq - beta**2)
-    e = jnp.exp(-beta * h)
-    c, s = jnp.cos(wd * h), jnp.sin(wd * h)
+    e, c, s = ps_flow_factors(h, m, K, C) if factors is None else factors
     z1 = e * (z * c + (z_dot + beta * z) / wd * s)
     v1 = e * (z_dot * c - (w0sq * z + beta * z_dot) / wd * s)
     return z1, v1
@@ -507,11 +521,16 @@ class FreeFlow(eqx.Module):
     mask: Float[Array, " n"]
     src: Array
 
-    def __call__(self, y, h):
-        """The flat state after free flight over h [s]."""
-        z, v = ps_free_flow(y[0], y[1], h, self.m, self.K, self.C)
+    def __call__(self, y, h, factors=None):
+        """The flat state after free flight over h [s] (`factors`: the PS's
+        `ps_flow_factors` of h, if already computed, see `factors`)."""
+        z, v = ps_free_flow(y[0], y[1], h, self.m, self.K, self.C, factors)
         y = y + h * self.mask * y[self.src]
         return y.at[0].set(z).at[1].set(v)
+
+    def factors(self, hs):
+        """`ps_flow_factors` of the durations hs [s] (an array), for `__call__`."""
+        return ps_flow_factors(hs, self.m, self.K, self.C)
 
 
 class FlatModel(eqx.Module):

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
+from . import _fastmath
 from ._contact import hertz_constant
 
 # Dormand-Prince 5(4) (as diffrax's Dopri5).
@@ -85,21 +86,20 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
 
     t0: jax.Array
     t1: jax.Array
-    coeffs: object  # pytree of (5, ...) polynomial coefficients in the moving frame
+    y0: object  # moving-frame state at t0 (the state at t0)
+    y1: object  # moving-frame state at t1
+    k: tuple  # the 7 stage derivatives, moving frame (unscaled by h)
     flow: object  # the exact free flow, `FreeFlow`
 
     def __init__(self, *, t0, t1, y0, y1, k, flow):
-        def calc(_y0, _y1, _k):
-            _ymid = _y0 + jnp.tensordot(jnp.asarray(_C_MID, _k.dtype), _k, axes=1)
-            _f0, _f1 = _k[0], _k[-1]
-            _a = 2 * (_f1 - _f0) - 8 * (_y1 + _y0) + 16 * _ymid
-            _b = 5 * _f0 - 3 * _f1 + 18 * _y0 + 14 * _y1 - 32 * _ymid
-            _c = _f1 - 4 * _f0 - 11 * _y0 - 5 * _y1 + 16 * _ymid
-            return jnp.stack([_a, _b, _c, _f0, _y0])
-
+        # Only stored: the polynomial is formed where a sample is taken (most
+        # steps take none), and the stages are not stacked (XLA's CPU
+        # concatenate of 7-14 small arrays is an element-by-element switch).
         self.t0 = t0
         self.t1 = t1
-        self.coeffs = jtu.tree_map(calc, y0, y1, k)
+        self.y0 = y0
+        self.y1 = y1
+        self.k = tuple(k)
         self.flow = flow
 
     def evaluate(self, t0, t1=None, left=True):
@@ -108,7 +108,17 @@ class LawsonInterpolation(diffrax.AbstractLocalInterpolation):
             return jtu.tree_map(lambda a, b: b - a, self.evaluate(t0), self.evaluate(t1))
         h = self.t1 - self.t0
         theta = jnp.where(h > 0, (t0 - self.t0) / jnp.where(h > 0, h, 1.0), 0.0)
-        c = jtu.tree_map(lambda co: jnp.polyval(co, theta), self.coeffs)
+
+        def calc(_y0, _y1, *_k):
+            _k = [h * ki for ki in _k]
+            _ymid = _lincomb(_y0, 1.0, tuple(float(c) for c in _C_MID), _k)
+            _f0, _f1 = _k[0], _k[-1]
+            _a = 2 * (_f1 - _f0) - 8 * (_y1 + _y0) + 16 * _ymid
+            _b = 5 * _f0 - 3 * _f1 + 18 * _y0 + 14 * _y1 - 32 * _ymid
+            _c = _f1 - 4 * _f0 - 11 * _y0 - 5 * _y1 + 16 * _ymid
+            return (((_a * theta + _b) * theta + _c) * theta + _f0) * theta + _y0
+
+        c = jtu.tree_map(calc, self.y0, self.y1, *self.k)
         return self.flow(c, t0 - self.t0)
 
 
@@ -133,22 +143,33 @@ class _LawsonRK(diffrax.AbstractAdaptiveSolver):
         return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        flow = args.free_flow
         h = t1 - t0
+        # The PS flow's factors for every stage duration +-c h at once: one
+        # vectorised exp and sincos instead of two of each per stage.
+        cs = self._c + (1.0,)
+        hs = jnp.asarray(cs + tuple(-c for c in cs), dtype=jnp.result_type(h)) * h
+        # The barrier keeps XLA from fusing (duplicating) this cheap-looking
+        # polynomial arithmetic into each flow's consumer, scalar, row by row.
+        fac = _fastmath.fused_apart(args.flow.factors, hs)
+        n = len(cs)
+
+        def flow(y, i, sign):  # free flight over sign * cs[i] * h
+            j = i if sign > 0 else n + i
+            return args.flow(y, hs[j], tuple(f[j] for f in fac))
+
         g = lambda t, y: terms.vf(t, y, args)  # noqa: E731
         g0 = jax.lax.cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
         ks = [g0]
-        for a_row, c in zip(self._rows, self._c):
-            stage = flow(_lincomb(y0, h, a_row, ks), c * h)
-            ks.append(flow(g(t0 + c * h, stage), -c * h))
+        for i, (a_row, c) in enumerate(zip(self._rows, self._c)):
+            stage = flow(_lincomb(y0, h, a_row, ks), i, +1)
+            ks.append(flow(g(t0 + c * h, stage), i, -1))
         c1 = _lincomb(y0, h, self._b, ks)
-        y1 = flow(c1, h)
+        y1 = flow(c1, n - 1, +1)
         g1 = g(t1, y1)
-        ks.append(flow(g1, -h))
+        ks.append(flow(g1, n - 1, -1))
         zero = jtu.tree_map(jnp.zeros_like, y0)
-        err = flow(_lincomb(zero, h, self._b_err, ks), h)
-        k = jtu.tree_map(lambda *kl: h * jnp.stack(kl), *ks)
-        dense_info = dict(y0=y0, y1=c1, k=k, flow=args.flow)
+        err = flow(_lincomb(zero, h, self._b_err, ks), n - 1, +1)
+        dense_info = dict(y0=y0, y1=c1, k=tuple(ks), flow=args.flow)
         return y1, err, dense_info, g1, diffrax.RESULTS.successful
 
     def func(self, terms, t0, y0, args):
@@ -186,20 +207,45 @@ class LawsonInterpolation8(diffrax.AbstractLocalInterpolation):
 
     t0: jax.Array
     t1: jax.Array
-    inner: diffrax.AbstractLocalInterpolation
+    y0: object
+    k: tuple  # the 14 stage derivatives, moving frame (unscaled by h)
     flow: object  # the exact free flow, `FreeFlow`
 
     def __init__(self, *, t0, t1, y0, y1, k, flow):
+        del y1  # the interpolant needs y0 and the stages only
+        # Stored, not stacked: see `LawsonInterpolation`.
         self.t0 = t0
         self.t1 = t1
-        self.inner = diffrax.Dopri8.interpolation_cls(t0=t0, t1=t1, y0=y0, y1=y1, k=k)
+        self.y0 = y0
+        self.k = tuple(k)
         self.flow = flow
 
     def evaluate(self, t0, t1=None, left=True):
         del left
         if t1 is not None:
             return jtu.tree_map(lambda a, b: b - a, self.evaluate(t0), self.evaluate(t1))
-        return self.flow(self.inner.evaluate(t0), t0 - self.t0)
+        h = self.t1 - self.t0
+        theta = jnp.where(h > 0, (t0 - self.t0) / jnp.where(h > 0, h, 1.0), 0.0)
+        # diffrax's `_Dopri8Interpolation.evaluate`: y0 + sum_i b_i(theta) h k_i,
+        # b_i a polynomial without constant term; rows of zeros skipped.
+        weights = []
+        for row in _EVAL8:
+            acc = 0.0
+            for c in row:
+                acc = acc * theta + c
+            weights.append(acc * theta * h)
+        c = jtu.tree_map(
+            lambda y, *kl: y + sum(w * k for w, k, r in zip(weights, kl, _EVAL8) if any(r)),
+            self.y0,
+            *self.k,
+        )
+        return self.flow(c, t0 - self.t0)
+
+
+_EVAL8 = tuple(  # (14, 6): per stage, its weight's polynomial in theta (highest first)
+    tuple(float(v) for v in row)
+    for row in diffrax._solver.dopri8._Dopri8Interpolation.eval_coeffs
+)
 
 
 class LawsonDopri8(_LawsonRK):
@@ -233,7 +279,7 @@ class LawsonInterpolation85(diffrax.AbstractLocalInterpolation):
     def __init__(self, *, t0, t1, y0, y1, k, flow, edge):
         self.t0 = t0
         self.t1 = t1
-        k5 = jtu.tree_map(lambda x: x[:_N_STAGES5], k)
+        k5 = tuple(k)[:_N_STAGES5]
         self.five = LawsonInterpolation(t0=t0, t1=t1, y0=y0, y1=y1, k=k5, flow=flow)
         self.eight = LawsonInterpolation8(t0=t0, t1=t1, y0=y0, y1=y1, k=k, flow=flow)
         self.edge = edge
@@ -312,13 +358,8 @@ class LawsonDopri85(diffrax.AbstractAdaptiveSolver):
                 y1, err, info, g1, _ = solver.step(
                     terms, t0, t1, y0, args, solver_state, made_jump
                 )
-                k = jtu.tree_map(
-                    lambda x: jnp.concatenate(
-                        [x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]
-                    ),
-                    info["k"],
-                )
-                return y1, err, info["y1"], k, g1
+                zero = jtu.tree_map(jnp.zeros_like, y0)
+                return y1, err, info["y1"], info["k"] + (zero,) * pad, g1
 
             return branch
 
