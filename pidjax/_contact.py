@@ -126,18 +126,18 @@ def normal_force(
 
 
 def friction_magnitude(
-    N: ArrayLike, slip: ArrayLike, mu: ArrayLike, k_s: ArrayLike
+    N: ArrayLike, slip: ArrayLike, mu: ArrayLike, k_s: ArrayLike, exp=_fastmath.exp
 ) -> Array:
     """Signed tangential force `mu |N| tanh(k_s slip)` of Eq. 2 [N].
 
     The force on the body whose contact point slips at `slip` [m/s] along the
     tangent is minus this value times the tangent; its dissipated power is
-    `friction_magnitude * slip` >= 0.
+    `friction_magnitude * slip` >= 0. `exp`: the exponential of `_tanh`.
     """
-    return mu * jnp.abs(N) * _tanh(k_s * slip)
+    return mu * jnp.abs(N) * _tanh(k_s * slip, exp)
 
 
-def _tanh(x: Array) -> Array:
+def _tanh(x: Array, exp=_fastmath.exp) -> Array:
     """`tanh(x)` as `1 - 2 / (exp(2 x) + 1)` [-], to within 4e-16 absolute.
 
     On CPU `jnp.tanh` in float64 costs twice an `exp` (0.15 vs 0.075 us for
@@ -148,9 +148,10 @@ def _tanh(x: Array) -> Array:
     dissipated power is computed from the same force. Evaluated on |x|, so
     it is exactly odd (a mirrored slip gives the mirrored force, bit for bit),
     and clipped at |x| = 20, where tanh is 1 to float64 precision, so exp
-    cannot overflow.
+    cannot overflow. `exp`: `_fastmath.exp` (inlined polynomial) or
+    `jnp.exp` (libm: faster under `jax.jvp`, see `Model2D.tanh_exp`).
     """
-    t = 1.0 - 2.0 / (_fastmath.exp(2.0 * jnp.minimum(jnp.abs(x), 20.0)) + 1.0)
+    t = 1.0 - 2.0 / (exp(2.0 * jnp.minimum(jnp.abs(x), 20.0)) + 1.0)
     return jnp.where(x < 0, -t, t)
 
 

@@ -31,6 +31,8 @@ floor and ceiling fixed in y but moving with z in x.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import equinox as eqx
 import jax.numpy as jnp
 import jax.tree_util as jtu
@@ -365,6 +367,14 @@ class Model2D(_ModelBase):
 
     scene: Scene2D
     shock: HalfSineShock
+    # The exponential in the friction law's tanh (`_contact._tanh`): the
+    # inlined polynomial `_fastmath.exp` for value runs; `jnp.exp` (libm) for
+    # the gradient solves (`make_model(..., tanh_exp=jnp.exp)`): under
+    # `jax.jvp` XLA recomputed the polynomial in each consumer of its value
+    # and tangent, and the forward-mode 3-granule solve took x1.16 the time
+    # (`python sweeps/bench_ab.py a0e252c --granules 3 --t-end 0.3 --tols
+    # 1e-9 --run jvp`).
+    tanh_exp: Callable = eqx.field(static=True, default=_fastmath.exp)
 
     def initial_state(self) -> State2D:
         s = self.scene
@@ -466,7 +476,9 @@ class Model2D(_ModelBase):
         R = s.radii
         delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self._candidates(y)
         nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
-        fr = friction_magnitude(nf.total, slip, s.material.mu, s.material.k_s)
+        fr = friction_magnitude(
+            nf.total, slip, s.material.mu, s.material.k_s, self.tanh_exp
+        )
         # Force on the first body of each contact: -N n - f t (Eq. 2).
         force_c = -nf.total[:, None] * normal - fr[:, None] * tangent
         force, F_d, torque = assemble_contacts(force_c, fr, R)
@@ -584,10 +596,12 @@ class FlatModel(eqx.Module):
         return ravel_pytree(self.model.error_scales())[0]
 
 
-def make_model(scene, shock: HalfSineShock):
-    """The model for a scene's type: `Model1D` or `Model2D`."""
+def make_model(scene, shock: HalfSineShock, *, tanh_exp=None):
+    """The model for a scene's type: `Model1D` or `Model2D` (`tanh_exp`: see
+    `Model2D.tanh_exp`; None for its default; 1D scenes have no friction)."""
     if isinstance(scene, Scene1D):
         return Model1D(scene=scene, shock=shock)
     if isinstance(scene, Scene2D):
-        return Model2D(scene=scene, shock=shock)
+        extra = {} if tanh_exp is None else {"tanh_exp": tanh_exp}
+        return Model2D(scene=scene, shock=shock, **extra)
     raise TypeError(f"scene must be a Scene1D or Scene2D, got {type(scene).__name__}")

@@ -66,7 +66,8 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax._adjoint import _inner_loop, _outer_loop
 
-from ._contact import _safe_pow, _tanh, normal_force
+from ._contact import _safe_pow, normal_force
+from ._contact import _tanh as _contact_tanh
 from ._controller import ContactAwareController
 from ._dynamics import (
     FlatModel,
@@ -81,6 +82,13 @@ from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _make_controlle
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D
 from ._solver import LawsonDopri5
+
+
+def _tanh(x):
+    """`pidjax._contact._tanh` with libm's exp [-], as `Model2D.tanh_exp` in
+    the gradient solves (why: there)."""
+    return _contact_tanh(x, exp=jnp.exp)
+
 
 # The float-valued metrics (solver counts have no derivative).
 DIFFERENTIABLE_MEASURES = tuple(
@@ -629,7 +637,7 @@ def _solve_ad(
     `track_events`, step ends carry only the tangents of event times
     (`TangentController`).
     """
-    model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
+    model = make_model(scene, HalfSineShock(F0=F0, t0=t0), tanh_exp=jnp.exp)
     flat, y0 = FlatModel.build(model)
     if formulation == "impulse":
         cls = ImpulseFlatModel if isinstance(scene, Scene1D) else ImpulseFlatModel2D

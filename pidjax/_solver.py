@@ -148,7 +148,7 @@ class _LawsonRK(diffrax.AbstractAdaptiveSolver):
         # vectorised exp and sincos instead of two of each per stage.
         cs = self._c + (1.0,)
         hs = jnp.asarray(cs + tuple(-c for c in cs), dtype=jnp.result_type(h)) * h
-        # The barrier keeps XLA from fusing (duplicating) this cheap-looking
+        # Kept apart (`fused_apart`), or XLA fuses this cheap-looking
         # polynomial arithmetic into each flow's consumer, scalar, row by row.
         fac = _fastmath.fused_apart(args.flow.factors, hs)
         n = len(cs)
