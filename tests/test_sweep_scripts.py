@@ -1,7 +1,10 @@
 """Every script in sweeps/ runs in --smoke mode (so the scripts cannot rot).
 
 The 1D figure scripts run in the default suite; the 2D ones (each compiles a
-new scene kind) are marked slow and run in CI's second pass.
+new scene kind) are marked slow (`python -m pytest -m slow`), as are the two
+smokes that compile the most: bench_goal (87 s) and bench_ab's jvp run (77 s;
+`--durations` on the default suite, which had grown to 17 min on this 2-core
+machine in session 9).
 """
 
 import json
@@ -12,8 +15,9 @@ from pathlib import Path
 import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-FAST = ["fig03", "fig04", "bench_core", "bench_vector_field", "bench_goal"]
-SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling"]
+FAST = ["fig03", "fig04", "bench_core", "bench_vector_field"]
+SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling",
+        "bench_goal"]  # fmt: skip
 
 
 def _run(name, tmp_path):
@@ -45,7 +49,7 @@ def test_script_smoke(name, tmp_path):
                 assert r["residual"] < 1e-7 and r["steps"] > 0 and r["peak_MiB"] > 0
 
 
-@pytest.mark.parametrize("run", ["simulate", "jvp"])
+@pytest.mark.parametrize("run", ["simulate", pytest.param("jvp", marks=pytest.mark.slow)])
 def test_bench_ab_smoke(run):
     """The in-process A/B benchmark imports a git revision beside the tree;
     `--run jvp` also times `simulate` and prints the ratio to it."""
