@@ -369,11 +369,11 @@ class Model2D(_ModelBase):
     shock: HalfSineShock
     # The exponential in the friction law's tanh (`_contact._tanh`): the
     # inlined polynomial `_fastmath.exp` for value runs; `jnp.exp` (libm) for
-    # the gradient solves (`make_model(..., tanh_exp=jnp.exp)`): under
-    # `jax.jvp` XLA recomputed the polynomial in each consumer of its value
-    # and tangent, and the forward-mode 3-granule solve took x1.16 the time
-    # (`python sweeps/bench_ab.py a0e252c --granules 3 --t-end 0.3 --tols
-    # 1e-9 --run jvp`).
+    # the gradient solves (`make_model(..., tanh_exp=jnp.exp)`; the impulse
+    # models read it too): under `jax.jvp` XLA recomputed the polynomial in
+    # each consumer of its value and tangent, and the forward-mode 3-granule
+    # solve took x1.16 the time (`python sweeps/bench_ab.py a0e252c
+    # --granules 3 --t-end 0.3 --tols 1e-9 --run jvp`).
     tanh_exp: Callable = eqx.field(static=True, default=_fastmath.exp)
 
     def initial_state(self) -> State2D:

@@ -66,8 +66,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 from diffrax._adjoint import _inner_loop, _outer_loop
 
-from ._contact import _safe_pow, normal_force
-from ._contact import _tanh as _contact_tanh
+from ._contact import _safe_pow, _tanh, normal_force
 from ._controller import ContactAwareController
 from ._dynamics import (
     FlatModel,
@@ -82,13 +81,6 @@ from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _make_controlle
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D
 from ._solver import LawsonDopri5
-
-
-def _tanh(x):
-    """`pidjax._contact._tanh` with libm's exp [-], as `Model2D.tanh_exp` in
-    the gradient solves (why: there)."""
-    return _contact_tanh(x, exp=jnp.exp)
-
 
 # The float-valued metrics (solver counts have no derivative).
 DIFFERENTIABLE_MEASURES = tuple(
@@ -331,7 +323,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         gamma = mat.alpha_n * jnp.sqrt(m_eff * A)
         Q = 0.8 * gamma * _safe_pow(delta, 1.25)
         x = Q * self._inv_q_cap()
-        P = mat.mu * (Q / (1.0 + x)) * _tanh(mat.k_s * sigma)
+        P = mat.mu * (Q / (1.0 + x)) * _tanh(mat.k_s * sigma, self.model.tanh_exp)
         imp, r_z, ang = assemble_contacts(
             -(Q[:, None] * normal + P[:, None] * tangent), P, self.scene.radii
         )
@@ -451,15 +443,15 @@ class ImpulseFlatModel2D(_ImpulseModel):
                 1.0 / self.model.inertia,
             ]
         )
-        th_s = _tanh(mat.k_s * slip)
-        th_sigma = _tanh(mat.k_s * sigma)
+        th_s = _tanh(mat.k_s * slip, self.model.tanh_exp)
+        th_sigma = _tanh(mat.k_s * sigma, self.model.tanh_exp)
         # tanh(k s) - tanh(k sigma) without cancellation: s - sigma is the slip
         # of the impulse velocities, S times them, O(Q).
         kick = jnp.concatenate(
             [jnp.reshape(r_z / ps.m, (1,)), (imp / sc.masses[:, None]).reshape(-1),
              ang / self.model.inertia]
         )  # fmt: skip
-        d_th = _tanh(mat.k_s * (S @ kick)) * (1 - th_s * th_sigma)
+        d_th = _tanh(mat.k_s * (S @ kick), self.model.tanh_exp) * (1 - th_s * th_sigma)
         f_free = (
             mat.mu * th_s * elastic
             + mat.mu * th_s * (jnp.abs(nf.total) - nf.total)
