@@ -408,9 +408,16 @@ class Model2D(_ModelBase):
         dist = jnp.stack([px - y.z, y.z + d1 - px, py, d2 - py])  # (4, N)
         normals = jnp.asarray(_WALL_NORMALS)
         tangents = jnp.asarray(_WALL_TANGENTS)
-        # d(dist)/dt = -n . rel, so delta' = n . rel.
-        w_delta_dot = normals @ rel.T  # (4, N)
-        w_slip = tangents @ rel.T + R * y.spin  # wall spin is zero
+        # d(dist)/dt = -n . rel, so delta' = n . rel; the slip is t . rel + R
+        # omega (wall spin is zero). The walls' n and t are +-1 and 0 in x or
+        # y, so both are written out instead of as (4, 2) @ (2, N) dots: the
+        # same values, and `simulate` took x0.96 the time per attempt with the
+        # same attempts (3 granules, lawson85, tol 1.5e-10, 2 s: `python
+        # sweeps/bench_ab.py 66acf0e --granules 3 --t-end 2 --tols 1.5e-10
+        # --solver lawson85`, session 10).
+        rx, ry = rel[:, 0], rel[:, 1]
+        w_delta_dot = jnp.stack([-rx, rx, -ry, ry])  # (4, N), = normals @ rel.T
+        w_slip = jnp.stack([-ry, ry, rx, -rx]) + R * y.spin  # = tangents @ rel.T
         i, j = _pairs(N)
         d = y.pos[j] - y.pos[i]
         r = jnp.sqrt(jnp.sum(d**2, axis=-1))

@@ -41,9 +41,10 @@ own compiled loop, and the step grid (rounded to 24 bits by the controller,
 so that last-bit round-off rarely moves it) must come out the same as the
 forward pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
 3.4e-3 before both measures, docs/gradients.md).
-Forward mode is the cheaper for few parameters (docs/gradients.md: 1
-granule, 10 s, 3.4x the forward run for 1 parameter, 6.9x for 3, reverse
-mode 12.7x; 3 granules, 0.3 s, 12x, 24x and 38x).
+Forward mode is the cheaper for few parameters (docs/gradients.md, session
+10: over the values-only `simulate_ad`, 1 granule over 10 s 1.9x for 1
+parameter, 3.4x for 3, reverse mode 9.4x; 3 granules over 0.3 s 2.0x, 4.4x
+and 4.3x; that primal costs 1.7x and 5.8x `simulate`).
 
 Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
 the horizon and impact count (`gradient_growth`, docs/figures/
@@ -89,6 +90,51 @@ DIFFERENTIABLE_MEASURES = tuple(
 
 # Bound on the fold factor of the 2D friction impulses (`ImpulseFlatModel2D._inv_q_cap`).
 FOLD_MARGIN = 0.9
+
+
+def _inverse_no_pivot(A):
+    """`A^-1` by Gauss-Jordan elimination without pivoting: one rank-1 update
+    of the (n, 2n) tableau `[A | I]` per column.
+
+    For the friction-impulse system `I - M^-1 S^T diag(b) S` of
+    `ImpulseFlatModel2D.interaction` only: it is `M^-1/2 (I - G) M^1/2` with
+    `G` symmetric, eigenvalues in [0, FOLD_MARGIN], and a diagonal similarity
+    keeps the leading principal minors, so the pivots are those of the SPD
+    `I - G`, all >= 1 - FOLD_MARGIN = 0.1: no pivoting is needed.
+
+    A `fori_loop` over the columns, not a Python loop: the same run time, and
+    the 3-granule forward-mode gradient compiled in 88 s against 111 s
+    unrolled (97 s with `jnp.linalg.solve`; session 10, ad hoc).
+    """
+    n = A.shape[0]
+    tab = jnp.concatenate([A, jnp.eye(n, dtype=A.dtype)], axis=1)
+
+    def eliminate(k, tab):
+        row = jax.lax.dynamic_index_in_dim(tab, k, 0, keepdims=False)
+        col = jax.lax.dynamic_index_in_dim(tab, k, 1, keepdims=False)
+        col = col - (jnp.arange(n) == k)  # row k becomes row / pivot
+        return tab - col[:, None] * (row / row[k])[None, :]
+
+    return jax.lax.fori_loop(0, n, eliminate, tab)[:, n:]
+
+
+@jax.custom_jvp
+def _fold_solve(A, b):
+    """`A^-1 b` for the friction-impulse system (`_inverse_no_pivot`).
+
+    Cheaper than `jnp.linalg.solve` (LAPACK through custom calls) at this
+    size, and its JVP reuses the inverse: `d(A^-1 b) = A^-1 (db - dA x)`.
+    """
+    return _inverse_no_pivot(A) @ b
+
+
+@_fold_solve.defjvp
+def _fold_solve_jvp(primals, tangents):
+    A, b = primals
+    dA, db = tangents
+    inv = _inverse_no_pivot(A)
+    x = inv @ b
+    return x, inv @ (db - dA @ x)
 
 
 class ForwardAdjoint(diffrax.AbstractAdjoint):
@@ -497,7 +543,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         # f_free - b sigma_turn). Its eigenvalues lie in [1 - FOLD_MARGIN, 1].
         rhs, _ = accelerations(f_free - b * sigma_turn)
         K = inv_mass[:, None] * (S.T @ (b[:, None] * S))
-        a = jnp.linalg.solve(jnp.eye(K.shape[0]) - K, rhs)
+        a = _fold_solve(jnp.eye(K.shape[0]) - K, rhs)
         f = f_free - b * (S @ a + sigma_turn)
         a, F_d = accelerations(f)
         a_u, a_w = a[1 : 1 + 2 * N].reshape(N, 2), a[1 + 2 * N :]

@@ -51,19 +51,24 @@ CASES = {
 
 HEAD = (
     f"{'case':11s} {'run':15s} {'steps':>7s} {'compile s':>9s} {'time s':>9s} "
-    f"{'memory MiB':>10s} {'value_and_grad / forward':>24s}"
+    f"{'memory MiB':>10s} {'/ simulate':>10s} {'/ simulate_ad':>13s}"
 )
 
 
 class _Rows(list):
-    """Rows of the table, printed as they come (ratio to the case's first row)."""
+    """Rows of the table, printed as they come: `ratio` to the case's first row
+    (`simulate`), `ratio_ad` to its second (`simulate_ad`)."""
 
     def append(self, r):
         r["ratio"] = r["time_s"] / (self[0]["time_s"] if self else r["time_s"])
+        base_ad = self[1]["time_s"] if len(self) > 1 else r["time_s"]
+        r["ratio_ad"] = r["time_s"] / base_ad if self else None  # JSON null
         super().append(r)
+        ad = "" if r["ratio_ad"] is None else f"{r['ratio_ad']:.2f}"
         print(
             f"{r['case']:11s} {r['run']:15s} {r['steps']:7d} {r['compile_s']:9.1f} "
-            f"{r['time_s']:9.4f} {r['mem_mib']:10.2f} {r['ratio']:24.2f}",
+            f"{r['time_s']:9.4f} {r['mem_mib']:10.2f} {r['ratio']:10.2f} "
+            f"{ad:>13s}",
             flush=True,
         )
 

@@ -321,3 +321,34 @@ def test_safe_pow_matches_power_with_finite_gradient_at_onset(p):
     dref = np.where(pos, p * np.where(pos, np.abs(x), 1.0) ** (p - 1), 0.0)
     assert np.all(np.isfinite(d))
     assert np.all(np.abs(d - dref) <= 4e-16 * np.abs(dref))
+
+
+def test_wall_rates_are_the_normal_and_tangent_projections():
+    # `Model2D._candidates` writes the walls' n . rel and t . rel out by
+    # components; they must be exactly the projections on the wall normals
+    # and tangents (granule velocity relative to the PS, plus R omega).
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from pidjax._dynamics import (
+        _WALL_NORMALS,
+        _WALL_TANGENTS,
+        HalfSineShock,
+        make_model,
+    )
+
+    scene = pidjax.paper_scene(3, 1)
+    model = make_model(scene, HalfSineShock(F0=5e3, t0=1e-3))
+    rng = np.random.default_rng(5)
+    y = eqx.tree_at(
+        lambda s: (s.vel, s.spin, s.z_dot),
+        model.initial_state(),
+        tuple(jnp.asarray(rng.standard_normal(n)) for n in ((3, 2), 3, ())),
+    )
+    _, delta_dot, slip, *_ = model._candidates(y)
+    rel = np.asarray(y.vel) - np.array([float(y.z_dot), 0.0])
+    R = np.asarray(scene.radii)
+    want_dd = (_WALL_NORMALS @ rel.T).reshape(-1)
+    want_slip = (_WALL_TANGENTS @ rel.T + R * np.asarray(y.spin)).reshape(-1)
+    np.testing.assert_array_equal(np.asarray(delta_dot[:12]), want_dd)
+    np.testing.assert_array_equal(np.asarray(slip[:12]), want_slip)

@@ -8,6 +8,7 @@ successive steps agree best, and that agreement must itself be within the
 tolerance, or the test fails for want of a resolved difference quotient.
 """
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -317,7 +318,13 @@ def test_bench_grad_smoke(tmp_path):
         timeout=1200,
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "value_and_grad / forward" in out.stdout
+    assert "/ simulate_ad" in out.stdout
+    rows = json.loads((tmp_path / "b.json").read_text())["rows"]
+    assert [r["run"] for r in rows[:2]] == ["simulate", "simulate_ad"]
+    assert rows[0]["ratio_ad"] is None and rows[1]["ratio_ad"] == 1.0
+    for r in rows[2:]:  # both ratios of every gradient row, from its own times
+        assert r["ratio"] == pytest.approx(r["time_s"] / rows[0]["time_s"])
+        assert r["ratio_ad"] == pytest.approx(r["time_s"] / rows[1]["time_s"])
 
 
 @pytest.mark.parametrize(
@@ -375,6 +382,49 @@ def test_friction_impulses_do_not_fold(monkeypatch):
     eig = np.linalg.eigvals(_fold_jacobian(G.FOLD_MARGIN, monkeypatch)).real
     assert eig.min() >= 1 - G.FOLD_MARGIN - 1e-12 and eig.max() <= 1 + 1e-12
     assert np.linalg.eigvals(_fold_jacobian(1e300, monkeypatch)).real.min() < 0
+
+
+def _fold_systems(n=10, count=6, seed=3):
+    """Random `I - M^-1 S^T diag(b) S` with the fold factor at FOLD_MARGIN."""
+    import pidjax._gradients as G
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        m = rng.uniform(0.05, 20.0, n)  # masses and inertias span 400x
+        S = rng.standard_normal((15, n))
+        b = rng.uniform(0.0, 1.0, 15) * (rng.uniform(size=15) < 0.5)  # open contacts
+        G_sym = (S / np.sqrt(m)).T @ (b[:, None] * (S / np.sqrt(m)))
+        b *= G.FOLD_MARGIN / np.linalg.eigvalsh(G_sym).max()
+        out.append(
+            (np.eye(n) - (S.T @ (b[:, None] * S)) / m[:, None], rng.standard_normal(n))
+        )
+    return out
+
+
+def test_fold_solve_matches_lapack_with_its_derivatives():
+    # The unpivoted elimination of the friction-impulse system against
+    # LAPACK (numpy), its JVP and VJP against jnp.linalg.solve's, at the
+    # worst fold factor the impulse cap allows.
+    import jax
+
+    from pidjax._gradients import _fold_solve
+
+    for A, b in _fold_systems():
+        ref = np.linalg.solve(A, b)
+        x = np.asarray(_fold_solve(jnp.asarray(A), jnp.asarray(b)))
+        assert np.max(np.abs(x - ref)) <= 1e-14 * np.max(np.abs(ref))
+        dA = np.random.default_rng(0).standard_normal(A.shape)
+        db = np.random.default_rng(1).standard_normal(b.shape)
+        args, tans = (jnp.asarray(A), jnp.asarray(b)), (jnp.asarray(dA), jnp.asarray(db))
+        _, t = jax.jvp(_fold_solve, args, tans)
+        _, t_ref = jax.jvp(jnp.linalg.solve, args, tans)
+        assert np.max(np.abs(t - t_ref)) <= 1e-13 * np.max(np.abs(t_ref))
+        ct = jnp.asarray(np.random.default_rng(2).standard_normal(b.shape))
+        g = jax.vjp(_fold_solve, *args)[1](ct)
+        g_ref = jax.vjp(jnp.linalg.solve, *args)[1](ct)
+        for u, v in zip(g, g_ref):
+            assert np.max(np.abs(u - v)) <= 1e-13 * np.max(np.abs(v))
 
 
 @pytest.mark.slow

@@ -68,7 +68,20 @@ def _execute(path: Path, env: dict) -> str:
     return "\n".join(parts)
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# 01 and 05 run by default; the other three (67 s of a 647-s default run on
+# 2 cores, session 10's --durations) are slow, and `.ci/run` runs them in a
+# second pass after README's test command.
+DEFAULT_NOTEBOOKS = ("01_quick_start", "05_design")
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        p if p.stem in DEFAULT_NOTEBOOKS else pytest.param(p, marks=pytest.mark.slow)
+        for p in NOTEBOOKS
+    ],
+    ids=lambda p: p.stem,
+)
 def test_notebook_runs(path, tmp_path):
     env = {**os.environ, "PIDJAX_SMOKE": "1", "PIDJAX_FIG_DIR": str(tmp_path)}
     text = _execute(path, env)

@@ -4,7 +4,9 @@ The 1D figure scripts run in the default suite; the 2D ones (each compiles a
 new scene kind) are marked slow (`python -m pytest -m slow`), as are the two
 smokes that compile the most: bench_goal (87 s) and bench_ab's jvp run (77 s;
 `--durations` on the default suite, which had grown to 17 min on this 2-core
-machine in session 9).
+machine in session 9). In session 10 bench_core and bench_ab's simulate run
+(14 s each) joined them: `.ci/run` runs these benchmark smokes in a second
+pass after README's test command.
 """
 
 import json
@@ -15,9 +17,9 @@ from pathlib import Path
 import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-FAST = ["fig03", "fig04", "bench_core", "bench_vector_field"]
+FAST = ["fig03", "fig04", "bench_vector_field"]
 SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling",
-        "bench_goal"]  # fmt: skip
+        "bench_goal", "bench_core", "bench_grad_parts"]  # fmt: skip
 
 
 def _run(name, tmp_path):
@@ -49,7 +51,8 @@ def test_script_smoke(name, tmp_path):
                 assert r["residual"] < 1e-7 and r["steps"] > 0 and r["peak_MiB"] > 0
 
 
-@pytest.mark.parametrize("run", ["simulate", pytest.param("jvp", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("run", ["simulate", "jvp"])
 def test_bench_ab_smoke(run):
     """The in-process A/B benchmark imports a git revision beside the tree;
     `--run jvp` also times `simulate` and prints the ratio to it."""
