@@ -124,6 +124,9 @@ def _fold_solve(A, b):
 
     Cheaper than `jnp.linalg.solve` (LAPACK through custom calls) at this
     size, and its JVP reuses the inverse: `d(A^-1 b) = A^-1 (db - dA x)`.
+    The primal forms the full inverse too, not just `[A | b]`'s elimination:
+    then values with and without a derivative come from the same operations,
+    and the adaptive grid, which follows round-off, stays the same.
     """
     return _inverse_no_pivot(A) @ b
 

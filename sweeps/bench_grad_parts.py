@@ -5,7 +5,8 @@ derivative) on the 3-granule stack against `pidjax.simulate`, all compiled
 first and then timed in alternating rounds (the machine's drift hits all
 alike), medians:
 
-- `simulate`: the production run (lawson5 at this tolerance);
+- `simulate`: the production run (lawson5 at this tolerance), jitted as the
+  others are (as in `bench_grad.py`);
 - `standard, frozen`: `simulate_ad` with the raw velocities and the plain
   contact-aware controller: the same model as `simulate`;
 - `standard, events`: raw velocities, `TangentController` (step ends that
@@ -49,6 +50,7 @@ def main(argv=None):
     t_end, reps = (0.02, 1) if a.smoke else (a.t_end, a.reps)
     scene = pidjax.paper_scene(3, 1)
 
+    @jax.jit  # as the gradient solves: no per-call Python checks in the timing
     def production(F0):
         sol = pidjax.simulate(scene, F0=F0, t_end=t_end, tol=a.tol, throw=False)
         return sol.z[-1], sol.stats.steps
