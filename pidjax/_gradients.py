@@ -1095,19 +1095,11 @@ def _default_growth_scene(d0):
 
 def _simulate_differentiable(scene, *, n, throw, solver, **kw):
     """`simulate(..., differentiable=mode)`: `simulate_ad` with simulate's `throw`."""
-    from ._integrate import result_name
+    from ._integrate import _raise_if_failed
 
     if solver != "lawson5":
         raise ValueError(f"differentiable runs use solver='lawson5', got {solver!r}")
     sol = simulate_ad(scene, n_samples=n, **kw)
     if throw:
-        try:
-            ok = bool(sol.ok)
-        except jax.errors.ConcretizationTypeError:
-            ok = True  # traced: the result code travels in sol.stats.result
-        if not ok:
-            raise RuntimeError(
-                f"simulate failed: {result_name(sol.stats.result)} after "
-                f"{int(sol.stats.steps)} accepted steps; pass throw=False to inspect it."
-            )
+        _raise_if_failed(sol)
     return sol

@@ -619,14 +619,20 @@ def simulate(
         max_steps=max_steps,
     )
     if throw:
-        try:
-            ok = bool(sol.ok)
-        except jax.errors.ConcretizationTypeError:
-            ok = True  # traced: the result code travels in sol.stats.result
-        if not ok:
-            raise RuntimeError(
-                f"simulate failed: {result_name(sol.stats.result)} after "
-                f"{int(sol.stats.steps)} accepted steps (max_steps={max_steps}); "
-                "the Solution would be truncated. Pass throw=False to inspect it."
-            )
+        _raise_if_failed(sol, f" (max_steps={max_steps}); the Solution would be truncated")
     return sol
+
+
+def _raise_if_failed(sol: Solution, detail: str = "") -> None:
+    """RuntimeError if a concrete run did not reach t_end; nothing under a
+    trace (the result code then travels in `sol.stats.result`)."""
+    try:
+        ok = bool(sol.ok)
+    except jax.errors.ConcretizationTypeError:
+        return
+    if not ok:
+        raise RuntimeError(
+            f"simulate failed: {result_name(sol.stats.result)} after "
+            f"{int(sol.stats.steps)} accepted steps{detail}. Pass throw=False to "
+            "inspect it."
+        )

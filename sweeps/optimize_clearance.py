@@ -29,6 +29,7 @@ chosen in development runs with seeds 7-9, 17-19, 57-59 and 67-69.
 python sweeps/optimize_clearance.py            # full study (~6 min, 2 shared cores)
 python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
 python sweeps/optimize_clearance.py --seed0 37 --out DIR  # a replicate, other seeds
+python sweeps/optimize_clearance.py --preset resolved --out DIR  # ~21 min
 
 Writes docs/figures/optimize_clearance.png and docs/optimize_clearance.json
 (or --out DIR), and prints a JSON summary.
@@ -92,6 +93,32 @@ FULL = dict(
     starts2=[[2.5e-3, 20e-3], [7.0e-3, 11.4e-3], [20e-3, 3e-3]],
     tol_check=32,
 )
+# A grid sized to resolve the 2 % criterion, and optimizers with 25 % of it.
+# One run's measure scatters by ~16 % of J (r_pid) and ~30 % (bandwidth_ps)
+# over the design tolerance (docs/design.md), so FULL's 32 runs per point
+# carry a standard error of 2-4.4 % of J: the grid cannot say which of its
+# points is best to 2 %, nor can 256 verification runs say whether an answer
+# is within 2 % of it. Here 512 runs per point (d0) and 128 (d0, dv) bring
+# the grid's standard error to 0.5-1.7 % of J (d0) and 0.7 % / 2.2 % at the
+# best point ((d0, dv), r_pid / bandwidth_ps), and 1024 verification runs
+# per design resolve a ratio to 0.2-1.6 % (measured, docs/design.md). The
+# optimizer settings are FULL's, scaled a priori (not tuned on any run of
+# this preset): 2x the steps, 8x (d0) and 4x ((d0, dv)) the antithetic pairs
+# per step, so 48 x 32 = 1536 = 25 % of 12 x 512 and 36 x 32 = 1152 = 25 %
+# of 36 x 128; the answer averages the last third of the iterates (16), as
+# FULL's 8 of 24; the continuation keeps its fractions of the steps.
+RESOLVED = dict(
+    FULL,
+    samples1=512,
+    samples2=128,
+    steps1=48,
+    pairs1=16,
+    steps2=36,
+    pairs2=16,
+    average=16,
+    verify=1024,
+)
+PRESETS = {"full": FULL, "resolved": RESOLVED}
 SMOKE = dict(
     FULL,
     t_end=0.5,
@@ -377,8 +404,13 @@ def main(argv=None):
         "--seed0", type=int, default=None,
         help="first optimizer seed (default 27; a replicate of the study with others)",
     )  # fmt: skip
+    ap.add_argument(
+        "--preset", choices=sorted(PRESETS), default="full",
+        help="full: the committed study (~6 min); resolved: a grid that resolves "
+        "the 2 %% criterion and optimizers with 25 %% of it (~21 min)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
-    cfg = SMOKE if args.smoke else FULL
+    cfg = SMOKE if args.smoke else PRESETS[args.preset]
     if args.seed0 is not None:
         cfg = dict(cfg, seed0=args.seed0)
     out = Path(args.out) if args.out else ROOT / "docs"
@@ -403,28 +435,16 @@ def main(argv=None):
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "optimize_clearance.json").write_text(json.dumps(result, indent=1))
+    runs = [run for r in records for o in r["objectives"].values() for run in o["runs"]]
     summary = {
         "figure": str(fig_path),
         "wall_s": round(result["wall_s"], 1),
         "grid_simulations": [r["grid_simulations"] for r in records],
-        "all_within_2pct": all(
-            run["within_2pct"]
-            for r in records
-            for o in r["objectives"].values()
-            for run in o["runs"]
-        ),  # fmt: skip
-        "max_fraction_of_grid": max(
-            run["fraction_of_grid"]
-            for r in records
-            for o in r["objectives"].values()
-            for run in o["runs"]
-        ),  # fmt: skip
-        "failed_runs": sum(
-            run["failed"]
-            for r in records
-            for o in r["objectives"].values()
-            for run in o["runs"]
-        ),
+        "all_within_2pct": all(run["within_2pct"] for run in runs),
+        "within_2pct": sum(run["within_2pct"] for run in runs),
+        "starts": len(runs),
+        "max_fraction_of_grid": max(run["fraction_of_grid"] for run in runs),
+        "failed_runs": sum(run["failed"] for run in runs),
     }
     print(json.dumps(summary))
     return result

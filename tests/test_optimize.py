@@ -287,6 +287,25 @@ def test_design_study_script_smoke(tmp_path):
     assert (tmp_path / "optimize_clearance.png").stat().st_size > 10_000
 
 
+def test_design_study_presets_keep_the_optimizer_within_a_quarter_of_the_grid():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "optimize_clearance", ROOT / "sweeps" / "optimize_clearance.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for name, cfg in mod.PRESETS.items():
+        grid = (cfg["grid1"] * cfg["samples1"], cfg["grid2"] ** 2 * cfg["samples2"])
+        runs = (cfg["steps1"] * 2 * cfg["pairs1"], cfg["steps2"] * 2 * cfg["pairs2"])
+        for g, r in zip(grid, runs):
+            assert r <= 0.25 * g, name
+        # Antithetic pairs: the grid's estimator pairs its samples.
+        assert cfg["samples1"] % 2 == 0 and cfg["samples2"] % 2 == 0
+        assert cfg["average"] <= min(cfg["steps1"], cfg["steps2"])
+    assert mod.RESOLVED["samples1"] > mod.FULL["samples1"]
+
+
 @pytest.mark.slow
 def test_gradient_variance_script_smoke(tmp_path):
     res = subprocess.run(
