@@ -548,7 +548,10 @@ class ImpulseFlatModel2D(_ImpulseModel):
         K = inv_mass[:, None] * (S.T @ (b[:, None] * S))
         a = _fold_solve(jnp.eye(K.shape[0]) - K, rhs)
         f = f_free - b * (S @ a + sigma_turn)
-        a, F_d = accelerations(f)
+        # a is accelerations(f) already; of the rest only F_d, the walls'
+        # x-reaction (`assemble_contacts`; walls do not turn), is needed.
+        force_w = -elastic[:n_w, None] * normal[:n_w] - f[:n_w, None] * tangent[:n_w]
+        F_d = -jnp.sum(force_w[:, 0])
         a_u, a_w = a[1 : 1 + 2 * N].reshape(N, 2), a[1 + 2 * N :]
 
         # Physical accelerations (raw forces) for the ledger's delta'' and s'.

@@ -427,6 +427,40 @@ def test_fold_solve_matches_lapack_with_its_derivatives():
             assert np.max(np.abs(u - v)) <= 1e-13 * np.max(np.abs(v))
 
 
+def test_impulse_2d_field_is_the_physical_field_in_other_coordinates():
+    # The impulse-corrected state is a change of variables, so the time
+    # derivative of its map back, d/dt to_physical(yt) = J(yt) F_imp(yt), must
+    # be the physical vector field at to_physical(yt), ledger included: at
+    # every sampled state of a 3-granule run with a contact closed (friction
+    # sliding and sticking, walls and pairs), to round-off.
+    import jax
+
+    import pidjax._gradients as G
+    from pidjax._dynamics import FlatModel, HalfSineShock, make_model
+
+    scene = pidjax.paper_scene(3, 1)
+    sol = pidjax.simulate(scene, F0=5e3, t_end=0.3, tol=1e-9, fs=1000)
+    model = make_model(scene, HalfSineShock(F0=5e3, t0=sol.t0), tanh_exp=jnp.exp)
+    flat, y0 = FlatModel.build(model)
+    imp, _ = G.ImpulseFlatModel2D.build(model)
+    checked = 0
+    for k in range(sol.ts.shape[0]):
+        y = eqx.tree_at(
+            lambda q: (q.z, q.z_dot, q.pos, q.vel, q.spin),
+            flat.unravel(y0),
+            (sol.z[k], sol.z_dot[k], sol.positions[k], sol.velocities[k], sol.spins[k]),
+        )
+        if not bool(jnp.any(model._candidates(y)[0] > 0)):
+            continue
+        yt = imp.from_physical(jax.flatten_util.ravel_pytree(y)[0])
+        t = sol.ts[k]
+        phys, rate = jax.jvp(imp.to_physical, (yt,), (imp.vector_field(t, yt),))
+        ref = flat.vector_field(t, phys)
+        assert np.max(np.abs(rate - ref)) <= 1e-12 * np.max(np.abs(ref)), k
+        checked += 1
+    assert checked >= 3
+
+
 @pytest.mark.slow
 def test_impulse_2d_matches_simulate_at_fast_impacts():
     # 3 granules at 1e5 N (55 impacts in 0.05 s): the gradient solve is the same
