@@ -166,6 +166,14 @@ def _pair_incidence(n: int) -> np.ndarray:
     return B
 
 
+def wall_reaction(per_contact, n_granules):
+    """The x-reaction of the granules on the walls, minus the x-sum of the
+    wall contacts' vectors in `per_contact` ((C, 2), as `assemble_contacts`):
+    what the PS receives [N for forces, N s for impulses]."""
+    walls = per_contact[: 4 * n_granules].reshape(4, n_granules, 2)
+    return -jnp.sum(walls[..., 0])
+
+
 def assemble_contacts(per_contact, tangential, radii):
     """Sum per-contact quantities of a 2D scene onto its granules and the PS.
 
@@ -188,7 +196,7 @@ def assemble_contacts(per_contact, tangential, radii):
     walls = per_contact[:n_w].reshape(4, N, 2)
     B = _pair_incidence(N)
     total = jnp.sum(walls, axis=0) + B.T @ per_contact[n_w:]
-    reaction = -jnp.sum(walls[..., 0])
+    reaction = wall_reaction(per_contact, N)
     t_walls = jnp.sum(tangential[:n_w].reshape(4, N), axis=0)
     torque = -radii * (t_walls + jnp.abs(B).T @ tangential[n_w:])
     return total, reaction, torque

@@ -77,6 +77,7 @@ from ._dynamics import (
     _pairs,
     assemble_contacts,
     make_model,
+    wall_reaction,
 )
 from ._integrate import _INPUT_MESSAGES, Solution, _input_flags, _make_controller, _solution
 from ._metrics import METRIC_KEYS, metrics
@@ -529,7 +530,7 @@ class ImpulseFlatModel2D(_ImpulseModel):
         F = self.model.shock(t)
 
         def accelerations(f):
-            """Transformed (u_z', u', w') (3N + 1,) and F_d for friction f~ = f (C,)."""
+            """Transformed (u_z', u', w') (3N + 1,) for friction f~ = f (C,)."""
             force_c = -elastic[:, None] * normal - f[:, None] * tangent + turning
             force, F_d, torque = assemble_contacts(force_c, f, sc.radii)
             a_z = (
@@ -539,19 +540,19 @@ class ImpulseFlatModel2D(_ImpulseModel):
             )
             a_z = jnp.reshape(a_z, (1,))
             return jnp.concatenate([a_z, (force / sc.masses[:, None]).reshape(-1),
-                                    torque / self.model.inertia]), F_d  # fmt: skip
+                                    torque / self.model.inertia])  # fmt: skip
 
         # f~ = f_free - b sigma' and a = accelerations(f~), affine with
         # d a / d f~ = -M^-1 S^T: (I - M^-1 S^T diag(b) S) a = accelerations(
         # f_free - b sigma_turn). Its eigenvalues lie in [1 - FOLD_MARGIN, 1].
-        rhs, _ = accelerations(f_free - b * sigma_turn)
+        rhs = accelerations(f_free - b * sigma_turn)
         K = inv_mass[:, None] * (S.T @ (b[:, None] * S))
         a = _fold_solve(jnp.eye(K.shape[0]) - K, rhs)
         f = f_free - b * (S @ a + sigma_turn)
         # a is accelerations(f) already; of the rest only F_d, the walls'
-        # x-reaction (`assemble_contacts`; walls do not turn), is needed.
+        # x-reaction, is needed (the walls' rows of force_c: walls do not turn).
         force_w = -elastic[:n_w, None] * normal[:n_w] - f[:n_w, None] * tangent[:n_w]
-        F_d = -jnp.sum(force_w[:, 0])
+        F_d = wall_reaction(force_w, N)
         a_u, a_w = a[1 : 1 + 2 * N].reshape(N, 2), a[1 + 2 * N :]
 
         # Physical accelerations (raw forces) for the ledger's delta'' and s'.
