@@ -334,11 +334,30 @@ def _score_estimate(
     `sigma` (default `prob.sigma`) is the scatter of this estimate; samples are
     clipped to `prob.clip_range()` (the range checked for `prob.sigma`).
     """
+    return _score_estimates(prob, theta[None], pairs, [seed], chunk, sigma)[0]
+
+
+def _score_estimates(prob: _Problem, thetas, pairs: int, seeds, chunk=None, sigma=None):
+    """`_score_estimate` at several designs thetas (C, P), seed per design, from
+    one batch of 2 C pairs runs (one compiled shape, as for one design)."""
     sigma = prob.sigma if sigma is None else float(sigma)
-    P = theta.size
-    eps = _normals(seed, (pairs, P))
-    th = np.concatenate([theta + sigma * eps, theta - sigma * eps])
+    thetas = np.atleast_2d(thetas)
+    P = thetas.shape[1]
+    eps = [_normals(s, (pairs, P)) for s in seeds]
+    th = np.concatenate(
+        [np.concatenate([t + sigma * e, t - sigma * e]) for t, e in zip(thetas, eps)]
+    )
     vals, ok = prob.run(np.exp(th), chunk=chunk)
+    n = 2 * pairs
+    return [
+        _score_from(vals[c * n : (c + 1) * n], ok[c * n : (c + 1) * n], e, sigma)
+        for c, e in enumerate(eps)
+    ]
+
+
+def _score_from(vals, ok, eps, sigma):
+    """The estimate from one design's 2 pairs runs: f(+eps) first, then f(-eps)."""
+    pairs, P = eps.shape
     f_plus, f_minus = vals[:pairs], vals[pairs:]
     good = ok[:pairs] & ok[pairs:]
     per_pair = ((f_plus - f_minus) / (2.0 * sigma))[:, None] * eps  # (pairs, P)
@@ -530,6 +549,13 @@ class DesignHistory:
         sigma: (steps,) the smoothing scatter (std of log p) [-] each step's
             runs used: `settings["sigma"]` throughout unless `optimize_container`
             got a `sigma_schedule`; None in histories written before it existed.
+        chains: None for a single chain; else one dict per chain of a
+            multi-chain run: its `seed`, `design` (steps, P) [m], `value`
+            (steps,), `final` (P,) [m], and the `score` (mean value over its
+            last `select_last` steps) and `score_se` the selection compared.
+            The rows above are those of the chain `selected`; `simulations`
+            and `failed` count every chain's runs.
+        selected: index of the chain the rows above belong to (0 for one).
     """
 
     objective: str
@@ -548,6 +574,8 @@ class DesignHistory:
     settings: dict
     wall_time_s: float = 0.0
     sigma: np.ndarray | None = None
+    chains: list | None = None
+    selected: int = 0
 
     def averaged(self, last: int) -> np.ndarray:
         """Geometric mean of the last `last` evaluated designs [m].
@@ -582,6 +610,12 @@ class DesignHistory:
             v = d[f.name]
             if f.name == "params":
                 v = tuple(v)
+            elif f.name == "chains" and v is not None:
+                v = [
+                    {k: np.asarray(x, dtype=float) if isinstance(x, list) else x
+                     for k, x in c.items()}
+                    for c in v
+                ]  # fmt: skip
             elif isinstance(v, list):
                 v = np.asarray(v, dtype=float)  # None (NaN in the file) -> nan
             kw[f.name] = v
@@ -616,6 +650,25 @@ def _sigma_schedule(schedule, sigma: float, steps: int) -> np.ndarray:
     return vals
 
 
+def _chain_score(values, last):
+    """A chain's score: mean [unit of J] and standard error of its last `last`
+    step values (each an independent estimate of J near its final design)."""
+    v = np.asarray(values, dtype=float)[-last:]
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return np.nan, np.nan
+    se = np.std(v, ddof=1) / np.sqrt(v.size) if v.size > 1 else np.nan
+    return float(np.mean(v)), float(se)
+
+
+def _select_chain(scores, maximize: bool) -> int:
+    """Index of the best finite score (0 if none is finite)."""
+    s = np.asarray(scores, dtype=float)
+    if not np.any(np.isfinite(s)):
+        return 0
+    return int(np.nanargmax(s) if maximize else np.nanargmin(s))
+
+
 def _tri(x):
     """Unit triangle wave: x on [0, 1], mirrored at every integer; slope +-1."""
     return jnp.abs(jnp.mod(x + 1.0, 2.0) - 1.0)
@@ -637,6 +690,9 @@ def optimize_container(
     sigma_schedule=None,
     pairs: int = 4,
     seed: int = 0,
+    chains: int = 1,
+    spread: float = 0.0,
+    select_last: int | None = None,
     progress: bool = True,
     out=None,
     t_end: float = 10.0,
@@ -688,8 +744,25 @@ def optimize_container(
             clipped to the range checked for `sigma` (the box widened by
             4 sigma), so the early steps follow the gradient of the clipped,
             wider smoothing. `DesignHistory.sigma` records the value per step.
-        pairs: antithetic pairs per step.
+        pairs: antithetic pairs per step (and chain).
         seed: seed of the perturbations.
+        chains: independent chains run side by side from `start`, each with
+            its own perturbations (chain 0 those of a single-chain run with
+            this `seed`) and its own optimizer state; every step's runs of
+            all chains are one batch. The answer is the chain whose step
+            values over its last `select_last` steps have the best mean:
+            those values cost no extra runs, and they tell apart chains
+            that ended in different basins of a multimodal J (a local
+            optimizer from one start reaches one basin; several noisy
+            chains reach several, and the comparison keeps the best). A
+            run costs `chains` x 2 x `pairs` x `steps` simulations.
+        spread: the chains' starts [-]: chain c (of K > 1) starts at `start`
+            scaled by exp(spread (2 c / (K - 1) - 1)), every parameter by the
+            same factor, mirrored into the box (0: all at `start`). Like a
+            Nelder-Mead simplex about its start, it makes chains started
+            in a valley between two maxima begin on either side of it.
+        select_last: steps whose values score a chain (default steps // 3);
+            they should lie where the schedule has reached `sigma`.
         progress: show a progress bar.
         out: write the history here as JSON after every step (None: do not).
         t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], ...).
@@ -699,8 +772,9 @@ def optimize_container(
 
     Raises:
         ValueError: unknown scene kind, parameter or objective; bad bounds,
-            start, sigma, sigma_schedule, pairs or steps; a box whose widened
-            corners are not valid scenes.
+            start, sigma, sigma_schedule, pairs, steps, chains, spread or
+            select_last;
+            a box whose widened corners are not valid scenes.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -726,6 +800,20 @@ def optimize_container(
         raise ValueError(
             f"steps and pairs must be >= 1, got steps={steps!r}, pairs={pairs!r}"
         )
+    if int(chains) != chains or chains < 1:
+        raise ValueError(f"chains must be an integer >= 1, got {chains!r}")
+    chains = int(chains)
+    select_last = max(1, steps // 3) if select_last is None else select_last
+    if int(select_last) != select_last or not 1 <= select_last <= steps:
+        raise ValueError(
+            f"select_last must be an integer in [1, steps={steps}], got {select_last!r}"
+        )
+    select_last = int(select_last)
+    spread = float(spread)
+    if not np.isfinite(spread) or spread < 0:
+        raise ValueError(f"spread must be a finite log-scale >= 0 [-], got {spread!r}")
+    if spread > 0 and chains == 1:
+        raise ValueError("spread spreads the starts of chains: it needs chains > 1")
     sigmas = _sigma_schedule(sigma_schedule, prob.sigma, steps)
     P = len(prob.params)
     if start is None:
@@ -750,11 +838,13 @@ def optimize_container(
         updates, opt_state = optimizer.update(g_u, opt_state, u)
         return optax.apply_updates(u, updates), opt_state
 
-    u = jnp.asarray(start)  # inside the box the map is the identity
-    opt_state = optimizer.init(u)
-    rows = {
-        k: [] for k in ("design", "value", "value_se", "grad", "grad_se", "sims", "fail")
-    }
+    # Chain c starts at the start scaled by exp(spread s_c), s_c evenly in [-1, 1]
+    # (every clearance by the same factor), mirrored into the box by theta_of.
+    offsets = np.linspace(-1.0, 1.0, chains) if chains > 1 else np.zeros(1)
+    us = [jnp.asarray(start + spread * s) for s in offsets]
+    states = [optimizer.init(u) for u in us]
+    keys = ("design", "value", "value_se", "grad", "grad_se")
+    rows = [{k: [] for k in keys} for _ in range(chains)]
     settings = {
         "scene_kind": [prob.n, prob.config],
         "F0": prob.F0,
@@ -763,6 +853,10 @@ def optimize_container(
         "pairs": pairs,
         "steps": steps,
         "seed": seed,
+        "start": np.exp(start).tolist(),  # [m], in the box; chains spread about it
+        "chains": chains,
+        "spread": spread,
+        "select_last": select_last,
         "fixed": dict(prob.fixed),
         "optimizer": repr(optimizer)[:200],
         "run": {k: v for k, v in prob.run_kw.items() if isinstance(v, int | float | str)},
@@ -773,46 +867,62 @@ def optimize_container(
 
         bar = tqdm(total=steps, unit="step", desc=f"optimize {prob.name}")
     t_start = time.perf_counter()
-    sims = fails = 0
+    sims, fails = [], []
     hist = None
     for step in range(steps):
-        theta = np.asarray(theta_of(u))
-        est = _score_estimate(prob, theta, pairs, (seed, step), sigma=sigmas[step])
-        sims += est["simulations"]
-        fails += est["failed"]
-        g = np.nan_to_num(est["grad"])  # a step whose runs all failed does not move
-        u, opt_state = update(u, opt_state, jnp.asarray(g))
-        rows["design"].append(np.exp(theta))
-        rows["value"].append(est["value"])
-        rows["value_se"].append(est["value_se"])
-        rows["grad"].append(est["grad"])
-        rows["grad_se"].append(est["grad_se"])
-        rows["sims"].append(sims)
-        rows["fail"].append(fails)
+        thetas = np.stack([np.asarray(theta_of(u)) for u in us])
+        # Chain 0 draws the perturbations of a single-chain run with this seed.
+        seeds = [(seed, step) if c == 0 else (seed, step, c) for c in range(chains)]
+        ests = _score_estimates(prob, thetas, pairs, seeds, sigma=sigmas[step])
+        sims.append((sims[-1] if sims else 0) + sum(e["simulations"] for e in ests))
+        fails.append((fails[-1] if fails else 0) + sum(e["failed"] for e in ests))
+        for c, est in enumerate(ests):
+            g = np.nan_to_num(est["grad"])  # a step whose runs all failed does not move
+            us[c], states[c] = update(us[c], states[c], jnp.asarray(g))
+            rows[c]["design"].append(np.exp(thetas[c]))
+            for k in keys[1:]:
+                rows[c][k].append(est[k])
+        scores = [_chain_score(r["value"], select_last) for r in rows]
+        pick = _select_chain([sc for sc, _ in scores], maximize)
+        r = {k: np.array(v) for k, v in rows[pick].items()}
         hist = DesignHistory(
             objective=prob.name,
             maximize=bool(maximize),
             params=prob.params,
             bounds=prob.bounds,
-            design=np.array(rows["design"]),
-            value=np.array(rows["value"]),
-            value_se=np.array(rows["value_se"]),
-            grad=np.array(rows["grad"]),
-            grad_se=np.array(rows["grad_se"]),
-            grad_norm=np.linalg.norm(np.nan_to_num(np.array(rows["grad"])), axis=1),
-            simulations=np.array(rows["sims"], dtype=float),
-            failed=np.array(rows["fail"], dtype=float),
-            final=np.exp(np.asarray(theta_of(u))),
+            design=r["design"],
+            value=r["value"],
+            value_se=r["value_se"],
+            grad=r["grad"],
+            grad_se=r["grad_se"],
+            grad_norm=np.linalg.norm(np.nan_to_num(r["grad"]), axis=1),
+            simulations=np.array(sims, dtype=float),
+            failed=np.array(fails, dtype=float),
+            final=np.exp(np.asarray(theta_of(us[pick]))),
             settings=settings,
             wall_time_s=time.perf_counter() - t_start,
             sigma=sigmas[: step + 1].copy(),
+            chains=None
+            if chains == 1
+            else [
+                {
+                    "seed": [seed, c],
+                    "design": np.array(rc["design"]),
+                    "value": np.array(rc["value"]),
+                    "final": np.exp(np.asarray(theta_of(us[c]))),
+                    "score": sc,
+                    "score_se": se,
+                }
+                for c, (rc, (sc, se)) in enumerate(zip(rows, scores))
+            ],
+            selected=pick,
         )
         if out is not None:
             hist.save(out)
         if bar is not None:
             bar.set_postfix(
-                J=f"{est['value']:.4g}",
-                **{k: f"{v:.4g}" for k, v in zip(prob.params, np.exp(theta))},
+                J=f"{ests[pick]['value']:.4g}",
+                **{k: f"{v:.4g}" for k, v in zip(prob.params, np.exp(thetas[pick]))},
             )
             bar.update(1)
     if bar is not None:

@@ -386,6 +386,18 @@ def _optimize_parser(sub):
     p.add_argument("--F0", type=float, default=5e3, help="shock amplitude [N]")
     p.add_argument("--steps", type=int, default=20, help="optimizer steps [-]")
     p.add_argument("--pairs", type=int, default=4, help="antithetic pairs per step [-]")
+    p.add_argument(
+        "--chains", type=int, default=1,
+        help="independent chains from the start; the best by its last steps' values",
+    )  # fmt: skip
+    p.add_argument(
+        "--spread", type=float, default=0.0,
+        help="chains start at the start scaled by exp(-spread ... +spread) [-]",
+    )  # fmt: skip
+    p.add_argument(
+        "--select-last", type=int, default=None,
+        help="steps whose values score a chain (default steps // 3)",
+    )  # fmt: skip
     p.add_argument("--sigma", type=float, default=0.05, help="relative design scatter [-]")
     p.add_argument(
         "--lr", type=float, default=0.1, help="Adam learning rate on log(design) [-]"
@@ -434,19 +446,25 @@ def _cmd_optimize(args) -> int:
         (args.granules, args.config), objective=args.objective, params=params,
         F0=args.F0, optimizer=optax.adam(args.lr), steps=args.steps,
         maximize=not args.minimize, start=args.start, bounds=bounds, fixed=fixed,
-        sigma=args.sigma, pairs=args.pairs, seed=args.seed,
+        sigma=args.sigma, pairs=args.pairs, seed=args.seed, chains=args.chains,
+        spread=args.spread, select_last=args.select_last,
         progress=_progress_wanted(), out=args.out, t_end=args.t_end, tol=args.tol,
     )  # fmt: skip
     out = {
         "objective": hist.objective,
         "maximize": hist.maximize,
         "params": list(hist.params),
-        "start": hist.design[0].tolist(),
+        "start": hist.settings["start"],
         "final": hist.final.tolist(),
         "last_value": float(hist.value[-1]),
         "last_value_se": _finite_or_none(hist.value_se[-1]),
         "simulations": int(hist.simulations[-1]),
         "failed": int(hist.failed[-1]),
+        "chains": args.chains,
+        "selected": hist.selected,
+        "chain_scores": None
+        if hist.chains is None
+        else [_finite_or_none(c["score"]) for c in hist.chains],
         "wall_time_s": hist.wall_time_s,
         "history": args.out,
     }

@@ -419,6 +419,8 @@ def design_history(history, *, path=None, title=None):
     +-2 standard errors [unit of the measure]; (b) the design parameters [mm]
     with the box bounds dashed; (c) the norm of the estimated gradient
     |dJ/d(log p)| [unit of the measure]. The top axis counts simulations.
+    A multi-chain run draws the chain it selected as above and the other
+    chains' values and designs as thin grey lines.
 
     Args:
         history: a `DesignHistory`.
@@ -432,6 +434,9 @@ def design_history(history, *, path=None, title=None):
     fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True, constrained_layout=True)
     ax = axes[0]
     v, se = np.asarray(history.value), np.asarray(history.value_se)
+    others = [c for k, c in enumerate(history.chains or []) if k != history.selected]
+    for c in others:
+        ax.plot(steps, c["value"], "-", color="0.6", lw=0.7)
     ax.fill_between(steps, v - 2 * se, v + 2 * se, color="0.85", label="+-2 SE")
     ax.plot(steps, v, "o-", ms=3, label="J estimate")
     ax.set_ylabel(f"smoothed {history.objective}")
@@ -446,6 +451,8 @@ def design_history(history, *, path=None, title=None):
     top.set_xlabel("simulations")
     ax = axes[1]
     for k, name in enumerate(history.params):
+        for c in others:
+            ax.plot(steps, 1e3 * np.asarray(c["design"])[:, k], "-", color="0.6", lw=0.7)
         d = 1e3 * np.asarray(history.design)[:, k]
         (line,) = ax.plot(steps, d, "o-", ms=3, label=name)
         for b in history.bounds[k]:

@@ -9,8 +9,8 @@ grid evaluates it with `samples` runs per point; the optimizer
 (`pidjax.optimize_container`, Adam on the box-mapped variables, score
 gradients from `pairs` antithetic pairs per step) starts from three designs
 and may spend at most 25 % of the grid's runs per start. Every run is
-counted: grid points x samples, optimizer steps x 2 pairs. The optimizer's
-final designs and the grid's best design are then re-measured with the
+counted: grid points x samples, optimizer steps x 2 pairs x chains. The
+optimizer's final designs and the grid's best design are re-measured with the
 grid's own estimator (`verify` fresh runs each, an independent seed, the
 same perturbations at every design), counted separately as verification.
 
@@ -30,6 +30,13 @@ python sweeps/optimize_clearance.py            # full study (~6 min, 2 shared co
 python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
 python sweeps/optimize_clearance.py --seed0 37 --out DIR  # a replicate, other seeds
 python sweeps/optimize_clearance.py --preset resolved --out DIR  # ~21 min
+python sweeps/optimize_clearance.py --preset chains --out DIR --seed0 77  # ~21 min
+
+The `chains` preset runs two chains per start over d0 (`optimize_container`'s
+`chains`, `spread`: the answer the chain with the better last steps) and
+changes momentum, rate and continuation (CHAINS below); its seeds 77-79,
+87-89 and 97-99 are held out from the development runs (seeds 7, 17, 57,
+67) that chose them.
 
 Writes docs/figures/optimize_clearance.png and docs/optimize_clearance.json
 (or --out DIR), and prints a JSON summary.
@@ -75,6 +82,8 @@ FULL = dict(
     pairs2=4,
     lr1=0.25,  # Adam's rate on log p, cosine-decayed to a tenth over the steps
     lr2=0.35,
+    b1_1=0.9,  # Adam's momentum (optax's default)
+    b1_2=0.9,
     # Continuation: sigma_start for the first `hold` fraction of the steps,
     # geometric decay to sigma by the `decay_end` fraction, sigma after that.
     # d0: 0.3 -> 0.15 over steps 0-12, steps 12-23 at 0.15; (d0, dv): 0.5 up to
@@ -86,6 +95,10 @@ FULL = dict(
     sigma_start2=0.5,
     hold2=0.4,
     decay_end2=0.75,
+    chains1=1,  # independent chains per start (optimize_container(chains=...))
+    chains2=1,
+    spread1=0.0,  # their starts: the start scaled by exp(+-spread) (optimize_container)
+    spread2=0.0,
     average=8,  # the answer: geometric mean of the last 8 iterates
     verify=256,  # fresh runs per design for the comparison (counted apart)
     seed0=27,  # optimizer seeds 27, 28, 29: held out from the development runs
@@ -118,7 +131,36 @@ RESOLVED = dict(
     average=16,
     verify=1024,
 )
-PRESETS = {"full": FULL, "resolved": RESOLVED}
+# RESOLVED's grid, budget and verification, with its optimizers' two failure
+# modes addressed (docs/design.md, "Leaving a basin"):
+# - over d0, J is bimodal (the peak at 12.6 mm, a secondary maximum on the
+#   25-mm wall behind a valley at 19.9 mm), and Adam's momentum (0.9) carried
+#   full-rate steps over the peak into the wall's basin: momentum 0.5 (it
+#   turns within ~2 steps of the gradient's reversal); a narrower early
+#   smoothing (0.2, not 0.3: at 0.3 the smoothed J rises towards the wall
+#   past the peak); and two chains of 8 pairs each (the same runs per step)
+#   started at the start scaled by exp(-+0.3), so that a start in the valley
+#   has a chain on either side of it, the answer the chain whose last
+#   `average` step values are higher;
+# - over (d0, dv), the bandwidth's ridge rises slowly towards the wall: a
+#   higher rate (0.5, not 0.35), and the wide smoothing held for 20 % of the
+#   steps and shrunk by half of them (not 40 % and 75 %), so that more steps
+#   climb the ridge at the final sigma.
+# Chosen on development seeds 7, 17, 57, 67 (+0, +1, +2 per start) and
+# checked on held-out seeds 77, 87, 97.
+CHAINS = dict(
+    RESOLVED,
+    pairs1=8,
+    chains1=2,
+    spread1=0.3,
+    b1_1=0.5,
+    sigma_start1=0.2,
+    lr2=0.5,
+    hold2=0.2,
+    decay_end2=0.5,
+    seed0=77,  # held out (also 87, 97)
+)
+PRESETS = {"full": FULL, "resolved": RESOLVED, "chains": CHAINS}
 SMOKE = dict(
     FULL,
     t_end=0.5,
@@ -130,10 +172,18 @@ SMOKE = dict(
     pairs1=2,
     steps2=2,
     pairs2=2,
+    chains2=2,  # the multi-chain path, exercised by the smoke test
     average=1,
     verify=4,
     tol_check=0,
 )
+
+
+def budget(cfg):
+    """Runs (grid, one optimizer start) of the d0 and the (d0, dv) studies [-]."""
+    grid = (cfg["grid1"] * cfg["samples1"], cfg["grid2"] ** 2 * cfg["samples2"])
+    opt = tuple(cfg[f"steps{i}"] * 2 * cfg[f"pairs{i}"] * cfg[f"chains{i}"] for i in (1, 2))
+    return grid, opt
 
 
 def _grid(cfg, params):
@@ -150,7 +200,10 @@ def study(cfg, params, objectives, run_kw, log):
     one = len(params) == 1
     samples = cfg["samples1" if one else "samples2"]
     steps, pairs = (cfg["steps1"], cfg["pairs1"]) if one else (cfg["steps2"], cfg["pairs2"])
+    chains = cfg["chains1" if one else "chains2"]
+    spread = cfg["spread1" if one else "spread2"]
     lr = cfg["lr1" if one else "lr2"]
+    b1 = cfg["b1_1" if one else "b1_2"]
     schedule = sigma_schedule(cfg, steps, one)
     starts = cfg["starts1" if one else "starts2"]
     fixed = {} if "dv" in params else {"dv": PAPER["dv"]}
@@ -181,7 +234,8 @@ def study(cfg, params, objectives, run_kw, log):
                 3, objective=name, params=params, F0=5e3, steps=steps, pairs=pairs,
                 start=start, bounds=[cfg["box"][p] for p in params], fixed=fixed,
                 sigma=cfg["sigma"], sigma_schedule=schedule, seed=cfg["seed0"] + k,
-                optimizer=optax.adam(optax.cosine_decay_schedule(lr, steps, 0.1)),
+                optimizer=optax.adam(optax.cosine_decay_schedule(lr, steps, 0.1), b1=b1),
+                chains=chains, spread=spread, select_last=cfg["average"],
                 progress=False, **run_kw,
             )  # fmt: skip
             runs.append((h, time.perf_counter() - t))
@@ -211,7 +265,7 @@ def study(cfg, params, objectives, run_kw, log):
             sims = int(h.simulations[-1])
             out["runs"].append(
                 {
-                    "start": h.design[0].tolist(),
+                    "start": h.settings["start"],
                     "final": fin.tolist(),
                     "final_value": float(v),
                     "final_se": float(s),
@@ -224,18 +278,33 @@ def study(cfg, params, objectives, run_kw, log):
                     "fraction_of_grid": sims / n_grid,
                     "verification_simulations": cfg["verify"],
                     "failed": int(h.failed[-1]),
+                    "chains": len(h.chains or [h]),
+                    "selected": h.selected,
+                    "chain_finals": [c["final"].tolist() for c in h.chains or []],
+                    "chain_scores": [c["score"] for c in h.chains or []],
                     "wall_s": wall,
                     "history": h.to_dict(),
                 }
             )
+            start_mm = np.round(np.array(h.settings["start"]) * 1e3, 2).tolist()
             log(
-                f"  {name}: start {np.round(h.design[0] * 1e3, 2).tolist()} mm -> "
+                f"  {name}: start {start_mm} mm -> "
                 f"{np.round(fin * 1e3, 2).tolist()} mm, J = {v:.3f} +- {s:.3f} "
                 f"(grid best {value[best]:.3f} +- {se[best]:.3f}, verified "
                 f"{ref:.3f} +- {ref_se:.3f}, at "
                 f"{np.round(designs[best] * 1e3, 2).tolist()} mm), {sims} runs "
                 f"= {100 * sims / n_grid:.0f} % of the grid, {wall:.0f} s; ratio "
                 f"{v / ref:.3f} +- {out['runs'][-1]['ratio_se_paired']:.3f}"
+                + (
+                    ""
+                    if h.chains is None
+                    else "; chains (final mm, score): "
+                    + ", ".join(
+                        f"({np.round(c['final'] * 1e3, 1).tolist()}, {c['score']:.3f})"
+                        for c in h.chains
+                    )
+                    + f", selected {h.selected}"
+                )
             )
         rec["objectives"][name] = out
     return rec
@@ -336,8 +405,10 @@ def figure(records, path, rec_sigma):
                     h = run["history"]
                     d = np.array(h["design"])[:, 0] * 1e3
                     val_h = np.array(h["value"], dtype=float)
-                    ax.plot(d, val_h, "-", lw=0.8, color=colors[k],
-                            label=f"Adam from {d[0]:.1f} mm")  # fmt: skip
+                    # The study's start: a chain of a spread start began beside it.
+                    tag = " (best chain)" if run.get("chain_finals") else ""
+                    lab = f"Adam from {run['start'][0] * 1e3:.1f} mm{tag}"
+                    ax.plot(d, val_h, "-", lw=0.8, color=colors[k], label=lab)
                     wide = np.array(h["sigma"]) > rec_sigma * (1 + 1e-9)
                     ax.plot(d[wide], val_h[wide], "o", ms=3, mfc="none", color=colors[k])
                     ax.plot(d[~wide], val_h[~wide], "o", ms=3, color=colors[k])

@@ -265,6 +265,20 @@ def test_cli_optimize(tmp_path, capsys):
     assert png.stat().st_size > 10_000
     assert cli_main(["optimize", "--granules", "1", "--params", "dv"]) == 2
     assert "params" in capsys.readouterr().err
+    rc = cli_main(
+        ["optimize", "--granules", "1", "--F0", "100", "--steps", "2", "--pairs", "1",
+         "--chains", "2", "--spread", "0.2", "--select-last", "1", "--t-end", "0.2",
+         "--json", "--out", str(out), "--plot", str(png)]
+    )  # fmt: skip
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["simulations"] == 8 and res["chains"] == 2 and len(res["chain_scores"]) == 2
+    assert res["selected"] == int(np.argmax(res["chain_scores"]))
+    back = pidjax.DesignHistory.load(out)
+    assert len(back.chains) == 2 and back.settings["spread"] == 0.2
+    starts = [c["design"][0][0] for c in back.chains]  # the paper's d0 x exp(-+0.2)
+    np.testing.assert_allclose(starts, back.settings["start"][0] * np.exp([-0.2, 0.2]))
+    assert res["start"] == back.settings["start"]
 
 
 def test_design_study_script_smoke(tmp_path):
@@ -280,8 +294,11 @@ def test_design_study_script_smoke(tmp_path):
     assert rec["settings"]["seed0"] == 3
     for study in rec["studies"]:
         for o in study["objectives"].values():
-            for run in o["runs"]:  # runs counted: steps x 2 pairs
-                assert run["simulations"] == len(run["history"]["value"]) * 2 * 2
+            for run in o["runs"]:  # runs counted: steps x 2 pairs x chains
+                chains = 1 if len(study["params"]) == 1 else 2  # SMOKE's chains1, 2
+                assert run["chains"] == chains
+                assert len(run["chain_finals"]) == (chains if chains > 1 else 0)
+                assert run["simulations"] == len(run["history"]["value"]) * 2 * 2 * chains
                 assert run["history"]["sigma"][0] > rec["settings"]["sigma"]  # continuation
                 assert run["history"]["settings"]["seed"] in (3, 4, 5)  # --seed0 3
     assert (tmp_path / "optimize_clearance.png").stat().st_size > 10_000
@@ -296,8 +313,10 @@ def test_design_study_presets_keep_the_optimizer_within_a_quarter_of_the_grid():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     for name, cfg in mod.PRESETS.items():
-        grid = (cfg["grid1"] * cfg["samples1"], cfg["grid2"] ** 2 * cfg["samples2"])
-        runs = (cfg["steps1"] * 2 * cfg["pairs1"], cfg["steps2"] * 2 * cfg["pairs2"])
+        grid, runs = mod.budget(cfg)
+        assert grid == (cfg["grid1"] * cfg["samples1"], cfg["grid2"] ** 2 * cfg["samples2"])
+        for i, r in zip((1, 2), runs):  # every chain's runs counted
+            assert r == cfg[f"steps{i}"] * 2 * cfg[f"pairs{i}"] * cfg[f"chains{i}"]
         for g, r in zip(grid, runs):
             assert r <= 0.25 * g, name
         # Antithetic pairs: the grid's estimator pairs its samples.
@@ -315,3 +334,83 @@ def test_gradient_variance_script_smoke(tmp_path):
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert (tmp_path / "gradient_variance.png").stat().st_size > 10_000
+
+
+def _two_bumps(th):
+    # J over log d0: the global maximum at 2 mm, a 15 % lower one at 0.5 mm,
+    # the valley between them at 0.99 mm.
+    x = th[:, 0]
+    return np.exp(-(((x - np.log(2e-3)) / 0.35) ** 2)) + 0.85 * np.exp(
+        -(((x - np.log(0.5e-3)) / 0.35) ** 2)
+    )
+
+
+def test_chains_keep_the_best_basin_and_count_every_run(monkeypatch, tmp_path):
+    _analytic(monkeypatch, _two_bumps)
+    kw = dict(
+        steps=40, pairs=1, start=[0.99e-3], bounds=[(2e-4, 5e-3)], sigma=0.1,
+        optimizer=optax.adam(optax.cosine_decay_schedule(0.15, 40, 0.1)),
+        progress=False, seed=0,
+    )  # fmt: skip
+    h = pidjax.optimize_container(
+        1, chains=6, select_last=10, out=tmp_path / "h.json", **kw
+    )
+    finals = np.array([c["final"][0] for c in h.chains])
+    # From the valley the chains reach both basins (else this test shows nothing)...
+    assert np.any(finals > 1.4e-3) and np.any(finals < 0.7e-3)
+    # ...and the answer is the chain in the global one, chosen by its own values.
+    assert h.final[0] == pytest.approx(2e-3, rel=0.15)
+    scores = [np.mean(c["value"][-10:]) for c in h.chains]
+    assert h.selected == int(np.argmax(scores))
+    np.testing.assert_allclose([c["score"] for c in h.chains], scores, rtol=1e-12)
+    np.testing.assert_array_equal(h.design, h.chains[h.selected]["design"])
+    # Every chain's runs are counted, step by step.
+    assert h.simulations.tolist() == [6 * 2.0 * (k + 1) for k in range(40)]
+    # Chain 0 is the single-chain run with the same seed.
+    one = pidjax.optimize_container(1, **kw)
+    np.testing.assert_array_equal(h.chains[0]["design"], one.design)
+    assert one.chains is None and one.selected == 0
+    back = pidjax.DesignHistory.load(tmp_path / "h.json")
+    assert back.selected == h.selected
+    np.testing.assert_array_equal(back.chains[2]["design"], h.chains[2]["design"])
+
+
+def test_chains_select_the_lowest_when_minimizing(monkeypatch):
+    _analytic(monkeypatch, lambda th: -_two_bumps(th))
+    h = pidjax.optimize_container(
+        1, chains=6, maximize=False, steps=40, pairs=1, start=[0.99e-3],
+        bounds=[(2e-4, 5e-3)], sigma=0.1, seed=0, progress=False,
+        optimizer=optax.adam(optax.cosine_decay_schedule(0.15, 40, 0.1)),
+    )  # fmt: skip
+    finals = np.array([c["final"][0] for c in h.chains])
+    assert np.any(finals < 0.7e-3)  # a chain in the other basin, not chosen
+    assert h.selected == int(np.argmin([c["score"] for c in h.chains]))
+    assert h.final[0] == pytest.approx(2e-3, rel=0.15)
+
+
+@pytest.mark.parametrize(
+    "bad", [dict(chains=0), dict(chains=1.5), dict(select_last=0), dict(select_last=9)]
+)
+def test_chains_reject_bad_settings(bad):
+    with pytest.raises(ValueError, match="chains|select_last"):
+        pidjax.optimize_container(1, steps=8, progress=False, **bad)
+
+
+def test_chain_starts_spread_about_the_start_and_mirror_at_the_walls(monkeypatch):
+    _analytic(monkeypatch, _two_bumps)
+    h = pidjax.optimize_container(
+        1, chains=3, spread=0.5, steps=2, pairs=1, start=[2.5e-4],
+        bounds=[(2e-4, 5e-3)], sigma=0.1, progress=False,
+    )  # fmt: skip
+    lo = np.log(2e-4)
+    below = lo + (lo - (np.log(2.5e-4) - 0.5))  # exp(-0.5) x 0.25 mm, mirrored at 0.2 mm
+    np.testing.assert_allclose(
+        [c["design"][0][0] for c in h.chains],
+        [np.exp(below), 2.5e-4, 2.5e-4 * np.exp(0.5)],
+        rtol=1e-12,
+    )
+    assert h.settings["start"] == [2.5e-4]
+    with pytest.raises(ValueError, match="spread"):
+        pidjax.optimize_container(1, chains=2, spread=-0.1, steps=2, progress=False)
+    with pytest.raises(ValueError, match="spread"):
+        pidjax.optimize_container(1, spread=0.1, steps=2, progress=False)
