@@ -278,7 +278,7 @@ def study(cfg, params, objectives, run_kw, log):
                     "fraction_of_grid": sims / n_grid,
                     "verification_simulations": cfg["verify"],
                     "failed": int(h.failed[-1]),
-                    "chains": len(h.chains or [h]),
+                    "chains": h.settings["chains"],
                     "selected": h.selected,
                     "chain_finals": [c["final"].tolist() for c in h.chains or []],
                     "chain_scores": [c["score"] for c in h.chains or []],
@@ -287,6 +287,16 @@ def study(cfg, params, objectives, run_kw, log):
                 }
             )
             start_mm = np.round(np.array(h.settings["start"]) * 1e3, 2).tolist()
+            tail = ""
+            if h.chains is not None:
+                tail = (
+                    "; chains (final mm, score): "
+                    + ", ".join(
+                        f"({np.round(c['final'] * 1e3, 1).tolist()}, {c['score']:.3f})"
+                        for c in h.chains
+                    )
+                    + f", selected {h.selected}"
+                )
             log(
                 f"  {name}: start {start_mm} mm -> "
                 f"{np.round(fin * 1e3, 2).tolist()} mm, J = {v:.3f} +- {s:.3f} "
@@ -294,17 +304,7 @@ def study(cfg, params, objectives, run_kw, log):
                 f"{ref:.3f} +- {ref_se:.3f}, at "
                 f"{np.round(designs[best] * 1e3, 2).tolist()} mm), {sims} runs "
                 f"= {100 * sims / n_grid:.0f} % of the grid, {wall:.0f} s; ratio "
-                f"{v / ref:.3f} +- {out['runs'][-1]['ratio_se_paired']:.3f}"
-                + (
-                    ""
-                    if h.chains is None
-                    else "; chains (final mm, score): "
-                    + ", ".join(
-                        f"({np.round(c['final'] * 1e3, 1).tolist()}, {c['score']:.3f})"
-                        for c in h.chains
-                    )
-                    + f", selected {h.selected}"
-                )
+                f"{v / ref:.3f} +- {out['runs'][-1]['ratio_se_paired']:.3f}{tail}"
             )
         rec["objectives"][name] = out
     return rec
