@@ -36,7 +36,8 @@ def test_readme_starts_with_the_two_commands():
         "pidjax run --granules 3 --config 1 --F0 5e3 --t-end 10 --plot pid3.png"
     )
     assert first[1].endswith(
-        'pip install -e ".[test]" && python -m pytest -m "not slow" -q'
+        'pip install -e ".[test]" && '
+        'python -m pytest -m "not slow" -q -n auto --dist loadfile'
     )
 
 
