@@ -29,6 +29,7 @@ from ._dynamics import make_model as make_model
 from ._energy import Ledger as Ledger
 from ._energy import balance_residual as balance_residual
 from ._gradients import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
+from ._gradients import CheckpointAdjoint as CheckpointAdjoint
 from ._gradients import ForwardAdjoint as ForwardAdjoint
 from ._gradients import MeasureGrad as MeasureGrad
 from ._gradients import gradient_growth as gradient_growth

@@ -34,17 +34,18 @@ impulses). docs/gradients.md has the tables.
 
 Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
-`mode="reverse"` (jax.grad / jacrev) uses diffrax's
-`RecursiveCheckpointAdjoint(checkpoints)`, by default with one checkpoint per
-step attempt: with fewer, the backward pass recomputes runs of steps in its
-own compiled loop, and the step grid (rounded to 24 bits by the controller,
-so that last-bit round-off rarely moves it) must come out the same as the
-forward pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
+`mode="reverse"` (jax.grad / jacrev) uses `CheckpointAdjoint(checkpoints)`,
+diffrax's `RecursiveCheckpointAdjoint` with few checkpoints for the loop that
+writes a step's samples, by default with one checkpoint per step attempt:
+with fewer, the backward pass recomputes runs of steps in its own compiled
+loop, and the step grid (rounded to 24 bits by the controller, so that
+last-bit round-off rarely moves it) must come out the same as the forward
+pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
 3.4e-3 before both measures, docs/gradients.md).
 Forward mode is the cheaper for few parameters (docs/gradients.md, session
-10: over the values-only `simulate_ad`, 1 granule over 10 s 1.9x for 1
-parameter, 3.4x for 3, reverse mode 9.4x; 3 granules over 0.3 s 2.0x, 4.4x
-and 4.3x; that primal costs 1.7x and 5.8x `simulate`).
+13: over the values-only `simulate_ad`, 1 granule over 10 s 1.8x for 1
+parameter, 3.3x for 3, reverse mode 5.1x; 3 granules over 0.3 s 1.9x, 4.1x
+and 4.3x; that primal costs 1.7x and 5.9x `simulate`).
 
 Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
 the horizon and impact count (`gradient_growth`, docs/figures/
@@ -53,7 +54,7 @@ function that is useless to optimise. Use them where the objective is
 smooth (short horizons, few impacts), or average over an ensemble.
 
 Public: `measure_grad`, `measure_fn`, `simulate_ad`, `MeasureGrad`,
-`ForwardAdjoint`, `DIFFERENTIABLE_MEASURES`.
+`ForwardAdjoint`, `CheckpointAdjoint`, `DIFFERENTIABLE_MEASURES`.
 """
 
 from __future__ import annotations
@@ -161,6 +162,63 @@ class ForwardAdjoint(diffrax.AbstractAdjoint):
             final_state,
             msg="ForwardAdjoint supports forward mode only: use mode='reverse'",
             symbolic=True,
+        )
+
+
+# Checkpoints of the inner loop that writes a step's samples, in reverse mode
+# (`CheckpointAdjoint`).
+SAVE_CHECKPOINTS = 8
+
+
+class CheckpointAdjoint(diffrax.RecursiveCheckpointAdjoint):
+    """`diffrax.RecursiveCheckpointAdjoint` with a small checkpoint buffer for
+    the inner loop that writes each step's samples (`SaveAt(ts=...)`).
+
+    diffrax 0.6.0 gives that inner loop `len(ts)` checkpoints, so the backward
+    pass of *every* step sets up a buffer as long as the whole output (20 001
+    samples for 10 s at 2 kHz), although a step writes about one sample. Here
+    it gets `save_checkpoints` (default `SAVE_CHECKPOINTS` = 8): a step that
+    writes more recomputes its interpolations from them (the same values: the
+    inner loop holds no step control; tests/test_adjoint.py). Measured (1
+    granule, 10 s, tol 1e-9, `jax.value_and_grad` of r_pid + 1e-3
+    bandwidth_ps in d0, 25 000 outer checkpoints, over the values-only
+    solve, medians of 5; two ad-hoc runs, session 13): `len(ts)` 7.8x and
+    7.8x; 1: 8.3x; 2: 5.4x; 4: 4.2x and 4.4x; 8: 4.2x; 16: 4.7x; 64: 6.4x.
+    On 0.05 s the derivative agrees with diffrax's to 5e-14; on the 3-granule
+    stack over 0.3 s (601 samples) the time is the same (3.6x).
+
+    Args:
+        checkpoints: step checkpoints, as `diffrax.RecursiveCheckpointAdjoint`.
+        save_checkpoints: checkpoints of the inner sample-writing loop (>= 1).
+    """
+
+    save_checkpoints: int = eqx.field(static=True, default=SAVE_CHECKPOINTS)
+
+    def __check_init__(self):
+        if not (isinstance(self.save_checkpoints, int) and self.save_checkpoints >= 1):
+            raise ValueError(
+                f"save_checkpoints must be an int >= 1, got {self.save_checkpoints!r}"
+            )
+
+    def loop(self, *, throw, passed_solver_state, passed_controller_state, **kwargs):
+        del throw, passed_solver_state, passed_controller_state
+        if self.checkpoints is None and kwargs.get("max_steps") is None:
+            # diffrax's own adjoint makes such a solve non-differentiable.
+            raise ValueError(
+                "CheckpointAdjoint: pass checkpoints= or a finite max_steps, so that "
+                "the forward pass's checkpoint buffer can be sized"
+            )
+        n = self.save_checkpoints
+
+        def inner_while_loop(*args, checkpoints=None, **kw):
+            del checkpoints  # diffrax passes len(ts)
+            return _inner_loop(*args, kind="checkpointed", checkpoints=n, **kw)
+
+        outer_while_loop = ft.partial(
+            _outer_loop, kind="checkpointed", checkpoints=self.checkpoints
+        )
+        return self._loop(
+            **kwargs, inner_while_loop=inner_while_loop, outer_while_loop=outer_while_loop
         )
 
 
@@ -744,7 +802,7 @@ def _adjoint(mode: str, checkpoints):
     if mode == "forward":
         return ForwardAdjoint()
     if mode == "reverse":
-        return diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints)
+        return CheckpointAdjoint(checkpoints=checkpoints)
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
 
 
@@ -782,8 +840,8 @@ def simulate_ad(
             compilation serves every horizon.
         tol: nondimensional local error tolerance [-] (as `simulate`).
         mode: "forward" or "reverse".
-        checkpoints: reverse mode only: checkpoints of
-            `diffrax.RecursiveCheckpointAdjoint` (None: one per step attempt
+        checkpoints: reverse mode only: step checkpoints of
+            `CheckpointAdjoint` (None: one per step attempt
             up to `max_steps`, at most `MAX_CHECKPOINTS` = 2^17; memory ~ 280 B
             per checkpoint for 1 granule, ~610 B for 3, measured). With fewer
             checkpoints than step attempts the backward pass recomputes
