@@ -179,7 +179,9 @@ class CheckpointAdjoint(diffrax.RecursiveCheckpointAdjoint):
     samples for 10 s at 2 kHz), although a step writes about one sample. Here
     it gets `save_checkpoints` (default `SAVE_CHECKPOINTS` = 8): a step that
     writes more recomputes its interpolations from them (the same values: the
-    inner loop holds no step control; tests/test_adjoint.py). Measured (1
+    inner loop holds no step control; tests/test_adjoint.py checks the
+    derivative against forward mode's where steps write ~11 samples each
+    against 2 checkpoints: 7e-13). Measured (1
     granule, 10 s, tol 1e-9, `jax.value_and_grad` of r_pid + 1e-3
     bandwidth_ps in d0, 25 000 outer checkpoints, over the values-only
     solve, medians of 5; two ad-hoc runs, session 13): `len(ts)` 7.8x and
