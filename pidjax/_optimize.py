@@ -773,8 +773,7 @@ def optimize_container(
     Raises:
         ValueError: unknown scene kind, parameter or objective; bad bounds,
             start, sigma, sigma_schedule, pairs, steps, chains, spread or
-            select_last;
-            a box whose widened corners are not valid scenes.
+            select_last; a box whose widened corners are not valid scenes.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)

@@ -460,7 +460,7 @@ def _cmd_optimize(args) -> int:
         "last_value_se": _finite_or_none(hist.value_se[-1]),
         "simulations": int(hist.simulations[-1]),
         "failed": int(hist.failed[-1]),
-        "chains": args.chains,
+        "chains": hist.settings["chains"],
         "selected": hist.selected,
         "chain_scores": None
         if hist.chains is None
