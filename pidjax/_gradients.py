@@ -32,20 +32,22 @@ granule of the stack against the ceiling, dv to 6e-5 (tested at 5e-4,
 the central differences' own noise there; 1.4e-2 before the friction
 impulses). docs/gradients.md has the tables.
 
-Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-3 parameters, memory of
+Modes. `mode="forward"` (jax.jvp / jacfwd; suits 1-2 parameters, memory of
 one forward solve per tangent) uses `ForwardAdjoint`, a plain while loop.
 `mode="reverse"` (jax.grad / jacrev) uses `CheckpointAdjoint(checkpoints)`,
 diffrax's `RecursiveCheckpointAdjoint` with few checkpoints for the loop that
-writes a step's samples, by default with one checkpoint per step attempt:
+writes a step's samples, by default with one checkpoint per step attempt
+(and a step budget of at most `MAX_CHECKPOINTS` = 2^17 attempts):
 with fewer, the backward pass recomputes runs of steps in its own compiled
 loop, and the step grid (rounded to 24 bits by the controller, so that
 last-bit round-off rarely moves it) must come out the same as the forward
 pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
 3.4e-3 before both measures, docs/gradients.md).
-Forward mode is the cheaper for few parameters (docs/gradients.md, session
-13: over the values-only `simulate_ad`, 1 granule over 10 s 1.8x for 1
-parameter, 3.3x for 3, reverse mode 5.1x; 3 granules over 0.3 s 1.9x, 4.1x
-and 4.3x; that primal costs 1.7x and 5.9x `simulate`).
+Forward mode is the cheaper for 1-2 parameters; at 3 the two are about
+even (docs/gradients.md, session 14, over the values-only `simulate_ad`:
+1 granule over 10 s, forward mode 1.8x for 1 parameter, 3.2x for 3, reverse
+mode 3.9x for one measure; 3 granules over 0.3 s 2.0x, 4.4x and 3.9x; that
+primal costs 1.7x and 5.6x `simulate`).
 
 Chaos. The dynamics is chaotic: pathwise derivatives grow exponentially with
 the horizon and impact count (`gradient_growth`, docs/figures/
@@ -792,11 +794,13 @@ def _solve_ad(
 
 
 MODES = ("forward", "reverse")
-# Default cap on reverse-mode checkpoints: covers 1 granule over 10 s (~23 000
-# attempts) and the 3-granule stack over 2 s (~20 000 - 50 000); the buffers
-# take ~37 MiB in 1D and ~80 MiB in 2D (docs/gradients.md). Longer runs
-# recompute between checkpoints, which the controller's 24-bit step sizes
-# mostly keep on the forward grid (4 checkpoints: 6e-6 .. 3.3e-4, measured).
+# Reverse mode's default step budget, one checkpoint per attempt: covers 1
+# granule over 10 s (~20 000 attempts) and the 3-granule stack over 2 s
+# (~20 000 - 50 000); the buffers take ~37 MiB in 1D and ~80 MiB in 2D
+# (docs/gradients.md). Longer runs need `checkpoints=` below `max_steps`: the
+# backward pass then recomputes between checkpoints, which the controller's
+# 24-bit step sizes mostly keep on the forward grid (4 checkpoints: 6e-6 ..
+# 3.3e-4, measured).
 MAX_CHECKPOINTS = 2**17
 
 
@@ -843,16 +847,19 @@ def simulate_ad(
         tol: nondimensional local error tolerance [-] (as `simulate`).
         mode: "forward" or "reverse".
         checkpoints: reverse mode only: step checkpoints of
-            `CheckpointAdjoint` (None: one per step attempt
-            up to `max_steps`, at most `MAX_CHECKPOINTS` = 2^17; memory ~ 280 B
-            per checkpoint for 1 granule, ~610 B for 3, measured). With fewer
-            checkpoints than step attempts the backward pass recomputes
+            `CheckpointAdjoint`. None: one per step attempt, and the step
+            budget becomes min(max_steps, `MAX_CHECKPOINTS` = 2^17), so that
+            a longer run returns `ok=False` (memory ~ 280 B per checkpoint
+            for 1 granule, ~610 B for 3, measured; a smaller `max_steps`
+            makes a short run's buffer, and its fixed cost, smaller). With
+            fewer checkpoints than step attempts the backward pass recomputes
             steps from the checkpoints in a separately compiled loop, whose
             round-off can still move a step now and then: measured 6e-6 ..
             3.3e-4 off forward mode in d r_ps / d d0 (1 granule, 0.05 s, 4
             checkpoints or diffrax's default), against <= 7e-6 with one per
             attempt (tests/test_gradients.py).
-        max_steps: step budget (and the reverse-mode checkpoint default).
+        max_steps: step budget (in reverse mode with `checkpoints=None`,
+            at most `MAX_CHECKPOINTS`, and the checkpoint count).
         formulation: "impulse" (default: impulse-corrected velocities,
             `ImpulseFlatModel` / `ImpulseFlatModel2D`, bounded Jacobians at
             onset) or "standard" (the raw velocities, as `simulate`).
@@ -878,6 +885,13 @@ def simulate_ad(
     if n < 2:
         raise ValueError(f"fewer than 2 samples over t_end = {t_end} s")
     ts = jnp.linspace(0.0, jnp.asarray(t_end, dtype), n)
+    if mode == "reverse" and checkpoints is None:
+        # As many checkpoints as the step budget: with fewer, equinox sorts and
+        # gathers the whole checkpoint buffer after the forward pass (its slots
+        # may be out of order once steps outnumber them), ~30 ms at 2^17 slots
+        # however few steps were taken (measured; 1 granule, 0.05 s: 25.8 ->
+        # 6.6 ms, 21x -> 5.5x the values-only solve; 10 s: 5.4x -> 4.1x).
+        max_steps = checkpoints = min(max_steps, MAX_CHECKPOINTS)
     return _solve_ad(
         scene,
         jnp.asarray(F0, dtype),
@@ -887,9 +901,7 @@ def simulate_ad(
         jnp.asarray(entry_fraction, dtype),
         jnp.asarray(dtmin, dtype),
         max_steps=max_steps,
-        adjoint=_adjoint(
-            mode, min(max_steps, MAX_CHECKPOINTS) if checkpoints is None else checkpoints
-        ),
+        adjoint=_adjoint(mode, checkpoints),
         formulation=formulation,
         track_events=track_events,
     )
@@ -1019,9 +1031,10 @@ def measure_grad(
         t_end: horizon [s].
         measures: metric keys, default every float metric
             (`DIFFERENTIABLE_MEASURES`).
-        mode: "forward" (jvp per parameter: best for 1-3 parameters;
+        mode: "forward" (jvp per parameter: best for 1-2 parameters;
             checked against central differences) or "reverse" (one backward
-            pass per measure, one checkpoint per step attempt by default;
+            pass per measure, one checkpoint per step attempt by default,
+            within a step budget of at most 2^17 attempts (`simulate_ad`);
             agrees with forward mode to the step grid's noise, see the
             module docstring).
         **kw: passed to `simulate_ad`: tol, fs, checkpoints, max_steps,
@@ -1159,11 +1172,26 @@ def _default_growth_scene(d0):
 
 def _simulate_differentiable(scene, *, n, throw, solver, **kw):
     """`simulate(..., differentiable=mode)`: `simulate_ad` with simulate's `throw`."""
-    from ._integrate import _raise_if_failed
+    from ._integrate import _raise_if_failed, result_name
 
     if solver != "lawson5":
         raise ValueError(f"differentiable runs use solver='lawson5', got {solver!r}")
     sol = simulate_ad(scene, n_samples=n, **kw)
     if throw:
-        _raise_if_failed(sol)
+        detail = ""
+        code = getattr(sol.stats.result, "_value", sol.stats.result)
+        traced = isinstance(code, jax.core.Tracer)  # then nothing is raised
+        if (
+            kw.get("mode") == "reverse"
+            and kw.get("max_steps", 0) > MAX_CHECKPOINTS
+            and not traced
+            and result_name(sol.stats.result) == "max_steps_reached"
+        ):
+            detail = (
+                f" (reverse mode's step budget: {MAX_CHECKPOINTS} attempts, one "
+                "checkpoint each; for longer runs use pidjax.simulate_ad(..., "
+                "mode='reverse', checkpoints=...), which recomputes between "
+                "checkpoints)"
+            )
+        _raise_if_failed(sol, detail)
     return sol

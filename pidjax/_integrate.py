@@ -545,7 +545,9 @@ def simulate(
         dtmin: smallest step [s]; a run that needs a smaller one fails with
             `diffrax.RESULTS.dt_min_reached`.
         max_steps: step budget; a run that exhausts it fails with
-            `diffrax.RESULTS.max_steps_reached`.
+            `diffrax.RESULTS.max_steps_reached` (with
+            `differentiable="reverse"` at most 2^17 attempts: see
+            `pidjax.simulate_ad`'s `checkpoints`).
         throw: raise `RuntimeError` if the solve failed (when not traced). With
             `throw=False` the result code is in `sol.stats.result` and `sol.ok`.
         allow_float32: permit float32 (not shown accurate; see README).

@@ -61,3 +61,20 @@ def test_bad_save_checkpoints():
     for bad in (0, -1, 2.5):
         with pytest.raises(ValueError, match="save_checkpoints"):
             CheckpointAdjoint(save_checkpoints=bad)
+
+
+def test_reverse_mode_default_budget_is_its_checkpoints(monkeypatch):
+    # checkpoints=None: one checkpoint per attempt and as many as the step
+    # budget, min(max_steps, MAX_CHECKPOINTS), so that equinox need not sort
+    # its checkpoint buffer. A run past that budget fails and says why, and
+    # explicit checkpoints (recomputing between them) lift it. A small cap
+    # here stands in for 2^17: 1 granule over 0.05 s takes ~800 attempts.
+    import pidjax._gradients as g
+
+    monkeypatch.setattr(g, "MAX_CHECKPOINTS", 300)
+    scene = pidjax.paper_scene(1, 1)
+    kw = dict(F0=5e3, t_end=0.05, tol=1e-9)
+    with pytest.raises(RuntimeError, match="reverse mode's step budget: 300"):
+        pidjax.simulate(scene, differentiable="reverse", **kw)
+    sol = pidjax.simulate_ad(scene, mode="reverse", checkpoints=300, **kw)
+    assert bool(sol.ok) and int(sol.stats.steps) > 300
