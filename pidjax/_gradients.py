@@ -27,7 +27,8 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
 Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
 top granule reaches the ceiling; one 2D granule against walls and ceiling
-in dv (d r_ps / d d0 there is 1.6e-4 off: strict xfail); with the top
+in d0 and dv (d r_ps / d d0 there was 1.6e-4 off until session 14,
+1.5e-6 since free-flight steps carry the onset ahead); with the top
 granule of the stack against the ceiling, dv to 6e-5 (tested at 5e-4,
 the central differences' own noise there; 1.4e-2 before the friction
 impulses). docs/gradients.md has the tables.
@@ -659,16 +660,23 @@ class TangentController(ContactAwareController):
     tighter tolerance.
 
     Here the value of every step end is unchanged, but the end of a step that
-    contains a predicted onset or exit (linear prediction `g / |g'|` from the
-    step's start, `g` the gap) carries the tangent of that event time, and
+    contains a predicted onset or exit (quadratic prediction from the step's
+    start, see `_event_in_step`) carries the tangent of that event time, and
     every other step end carries the tangent of the step's start: inside a
     contact the grid moves rigidly with the event that opened it, so each
     stage keeps its place relative to the onset. Free flight is exact on any
-    grid. During the shock pulse the grid is frozen (its end is a fixed step
-    boundary and the pulse is fixed in time).
+    grid, so there (`onset_ahead`: every gap open at the step's start) the
+    step end carries the tangent of the earliest predicted onset however far
+    ahead: the entry step, which starts just short of its onset, then moves
+    with it. Without that it started with the tangent of the last exit: one
+    2D granule, mu = 0, d r_pid / d d0 3.9e-4 off central differences, 3.5e-7
+    with it (docs/gradients.md). During the shock pulse the grid is frozen
+    (its end is a fixed step boundary and the pulse is fixed in time).
     """
 
     kappa_max: float = 1e-4
+    # False: the rule before session 14 (kept for A/B checks).
+    onset_ahead: bool = eqx.field(static=True, default=True)
 
     def adapt_step_size(
         self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
@@ -684,6 +692,7 @@ class TangentController(ContactAwareController):
             jax.lax.stop_gradient(t_next - tn),
             self.overlap_floor,
             self.speed_floor,
+            self.onset_ahead,
         )
         t_next = t_next + jnp.where(any_in, s_k - jax.lax.stop_gradient(s_k), 0.0)
         t_next = jnp.where(tn < self.t_pulse, jax.lax.stop_gradient(t_next), t_next)
@@ -693,13 +702,15 @@ class TangentController(ContactAwareController):
         return keep, tn, t_next, jump, (prev_inv, k_in, k_out, *rest), result
 
 
-def _event_in_step(model, t, y, h, overlap_floor, speed_floor):
+def _event_in_step(model, t, y, h, overlap_floor, speed_floor, onset_ahead=False):
     """Time from t to the earliest contact onset or exit within the next h [s].
 
     Each gap `g` follows `g + r s + a s^2 / 2` from its rate `r` and its
     acceleration `a` (the gap rate differentiated along the vector field);
     the smallest positive root is the predicted event. Resting touches (gap
-    and rate below the floors) are not events. Returns (s, found).
+    and rate below the floors) are not events. With `onset_ahead`, where
+    every gap is open at t the earliest predicted onset counts however far
+    beyond h it lies. Returns (s, found).
     """
     # The gaps' second derivative from the physical state and the physical
     # vector field: the same function of the state as along the transformed
@@ -715,7 +726,10 @@ def _event_in_step(model, t, y, h, overlap_floor, speed_floor):
     valid = (disc > 0) & (denom > 0)
     valid &= ~((jnp.abs(g) < overlap_floor) & (jnp.abs(r) < speed_floor))
     s = jnp.where(valid, 2.0 * jnp.abs(g) / jnp.where(valid, denom, 1.0), jnp.inf)
-    inside = valid & (jax.lax.stop_gradient(s) < h)
+    reach = h
+    if onset_ahead:
+        reach = jnp.where(jnp.all(g > overlap_floor), jnp.inf, h)
+    inside = valid & (jax.lax.stop_gradient(s) < reach)
     s = jnp.where(inside, s, jnp.inf)
     k = jnp.argmin(jax.lax.stop_gradient(s))
     found = jnp.any(inside)
@@ -737,6 +751,7 @@ def _solve_ad(
     formulation,
     track_events=True,
     kappa_max=1e-4,
+    onset_ahead=True,
 ):
     """`pidjax._integrate._solve` with a chosen adjoint, formulation and controller.
 
@@ -762,6 +777,7 @@ def _solve_ad(
     extra = {"exact_free_flight": True}
     if track_events:
         extra["kappa_max"] = kappa_max
+        extra["onset_ahead"] = onset_ahead
     controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin, cls, **extra)
     controller = _stop(controller)
     sol = diffrax.diffeqsolve(

@@ -282,23 +282,14 @@ def grad1_2d(params):
     return pidjax.measure_grad(scene1_2d, params, F0=5e3, t_end=T1, measures=M3, tol=TOL3)
 
 
+# d r_ps / d d0 was 1.6e-4 off here (a strict xfail, r_pid 6e-6; 1.3e-2 before
+# the friction impulses) until the steps of a free flight carried the tangent
+# of the onset ahead (`TangentController.onset_ahead`): the step entering a
+# floor contact moved with the last wall event, so its stages slid against the
+# onset. Since then 1.5e-6 (r_ps) and 2.1e-6 (r_pid) in d0, 4e-6 and 1.4e-5 in
+# dv (measured).
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(
-            "d0",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="d r_ps / d d0 is 1.6e-4 off central differences (tol 1e-11; "
-                "r_pid 6e-6); 1.3e-2 before the friction impulses. Before the cap "
-                "on B(Q): 1.2e-4, 2e-4 at tol 1e-12, 3.6e-5 with entry and exit "
-                "steps of 1e-5 of the Hertz time instead of 1e-4, 3.6e-3 with 1e-6",
-            ),
-        ),
-        "dv",
-    ],
-)
+@pytest.mark.parametrize("name", ["d0", "dv"])
 def test_single_granule_2d_matches_central_differences(name):
     g = grad1_2d(P2D)
     assert bool(g.ok) and int(g.impacts) >= 3
