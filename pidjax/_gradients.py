@@ -27,8 +27,9 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
 Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
 top granule reaches the ceiling; one 2D granule against walls and ceiling
-in d0 and dv (d r_ps / d d0 there was 1.6e-4 off until session 14,
-1.5e-6 since free-flight steps carry the onset ahead); with the top
+in d0 and dv (d r_ps / d d0 there was 1.6e-4 off until session 14, when
+step ends began to carry the tangent of the event ahead; since then within
+the differences' own spread, 5e-5); with the top
 granule of the stack against the ceiling, dv to 6e-5 (tested at 5e-4,
 the central differences' own noise there; 1.4e-2 before the friction
 impulses). docs/gradients.md has the tables.
@@ -670,7 +671,12 @@ class TangentController(ContactAwareController):
     ahead: the entry step, which starts just short of its onset, then moves
     with it. Without that it started with the tangent of the last exit: one
     2D granule, mu = 0, d r_pid / d d0 3.9e-4 off central differences, 3.5e-7
-    with it (docs/gradients.md). During the shock pulse the grid is frozen
+    with it (docs/gradients.md). While some contact is closed, an event
+    (onset or exit) predicted within `EVENT_REACH` step lengths does the
+    same, so that the step that meets it starts on a grid moving with it
+    (the stack against the ceiling: d r_pid / d d0 6.5e-4 -> 8.6e-5 off; the
+    gain is the exits': with onsets only, 6.5e-4).
+    During the shock pulse the grid is frozen
     (its end is a fixed step boundary and the pulse is fixed in time).
     """
 
@@ -702,6 +708,16 @@ class TangentController(ContactAwareController):
         return keep, tn, t_next, jump, (prev_inv, k_in, k_out, *rest), result
 
 
+# How many step lengths ahead an event's tangent reaches the step ends while
+# some contact is closed (`TangentController.onset_ahead`). The stack against
+# the ceiling (dv = 1 mm, 0.02 s), d r_pid / d d0 against central
+# differences (spread 6.3e-5): 6.5e-4 with 1 (the step's own length), 4.1e-4
+# with 2, -8.6e-5 with 4, 8 and 16 alike, NaN with no bound (ad hoc, session
+# 14). One 2D granule: its largest error 1.4e-5 with 1, 5.1e-5 with 4 (d r_ps
+# / d d0, where the differences' own spread is 2.6e-5).
+EVENT_REACH = 4.0
+
+
 def _event_in_step(model, t, y, h, overlap_floor, speed_floor, onset_ahead=False):
     """Time from t to the earliest contact onset or exit within the next h [s].
 
@@ -710,7 +726,8 @@ def _event_in_step(model, t, y, h, overlap_floor, speed_floor, onset_ahead=False
     the smallest positive root is the predicted event. Resting touches (gap
     and rate below the floors) are not events. With `onset_ahead`, where
     every gap is open at t the earliest predicted onset counts however far
-    beyond h it lies. Returns (s, found).
+    beyond h it lies, and otherwise an event within `EVENT_REACH` h.
+    Returns (s, found).
     """
     # The gaps' second derivative from the physical state and the physical
     # vector field: the same function of the state as along the transformed
@@ -728,7 +745,12 @@ def _event_in_step(model, t, y, h, overlap_floor, speed_floor, onset_ahead=False
     s = jnp.where(valid, 2.0 * jnp.abs(g) / jnp.where(valid, denom, 1.0), jnp.inf)
     reach = h
     if onset_ahead:
-        reach = jnp.where(jnp.all(g > overlap_floor), jnp.inf, h)
+        # Free flight (every gap open) is exact on any grid: any onset ahead.
+        # Otherwise events within EVENT_REACH steps, not beyond: a far
+        # prediction near grazing has an unbounded tangent (NaN derivatives
+        # with no bound, measured on the stack against the ceiling).
+        all_open = jnp.all(g > overlap_floor)
+        reach = jnp.where(all_open, jnp.inf, EVENT_REACH * h)
     inside = valid & (jax.lax.stop_gradient(s) < reach)
     s = jnp.where(inside, s, jnp.inf)
     k = jnp.argmin(jax.lax.stop_gradient(s))

@@ -253,14 +253,18 @@ def test_reverse_equals_forward_2d():
 REL_CEILING = 5e-4
 
 
+# d0 there: d r_pid / d d0 was 6.5e-4 off (central differences' own spread
+# 6.3e-5) until an exit predicted within `EVENT_REACH` steps moved the step ends
+# while other contacts were closed; since then 8.6e-5 (measured).
 @pytest.mark.slow
-def test_dv_with_ceiling_contact_matches_central_differences_2d():
+@pytest.mark.parametrize("name", ["dv", "d0"])
+def test_with_ceiling_contact_matches_central_differences_2d(name):
     p = {**P3, "dv": 1e-3}
     g = grad3(p, t_end=0.02)
     assert bool(g.ok) and int(g.impacts) >= 5
-    fd = central_fd(lambda q: grad3(q, t_end=0.02).values, p, "dv", M3, HALVING)
+    fd = central_fd(lambda q: grad3(q, t_end=0.02).values, p, name, M3, HALVING)
     for m, (est, _) in fd.items():
-        assert abs(float(g.grads[m]["dv"]) - est) <= REL_CEILING * abs(est), (m, est)
+        assert abs(float(g.grads[m][name]) - est) <= REL_CEILING * abs(est), (m, est)
 
 
 R_G, M_G = 0.023, 0.4  # radius [m] and mass [kg] of one paper granule
@@ -286,8 +290,9 @@ def grad1_2d(params):
 # the friction impulses) until the steps of a free flight carried the tangent
 # of the onset ahead (`TangentController.onset_ahead`): the step entering a
 # floor contact moved with the last wall event, so its stages slid against the
-# onset. Since then 1.5e-6 (r_ps) and 2.1e-6 (r_pid) in d0, 4e-6 and 1.4e-5 in
-# dv (measured).
+# onset. Since then (with `EVENT_REACH` = 4) 5.1e-5 (r_ps, where the
+# differences' own spread is 2.6e-5) and 3.6e-6 (r_pid) in d0, 1.8e-6 and
+# 8.2e-7 in dv (measured).
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["d0", "dv"])
 def test_single_granule_2d_matches_central_differences(name):
