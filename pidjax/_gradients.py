@@ -675,9 +675,9 @@ class TangentController(ContactAwareController):
     (onset or exit) predicted within `EVENT_REACH` step lengths does the
     same, so that the step that meets it starts on a grid moving with it
     (the stack against the ceiling: d r_pid / d d0 6.5e-4 -> 8.6e-5 off; the
-    gain is the exits': with onsets only, 6.5e-4).
-    During the shock pulse the grid is frozen
-    (its end is a fixed step boundary and the pulse is fixed in time).
+    gain is the exits': with onsets only, 6.5e-4). During the shock pulse
+    the grid is frozen (its end is a fixed step boundary and the pulse is
+    fixed in time).
     """
 
     kappa_max: float = 1e-4
@@ -1210,26 +1210,19 @@ def _default_growth_scene(d0):
 
 def _simulate_differentiable(scene, *, n, throw, solver, **kw):
     """`simulate(..., differentiable=mode)`: `simulate_ad` with simulate's `throw`."""
-    from ._integrate import _raise_if_failed, result_name
+    from ._integrate import _raise_if_failed
 
     if solver != "lawson5":
         raise ValueError(f"differentiable runs use solver='lawson5', got {solver!r}")
     sol = simulate_ad(scene, n_samples=n, **kw)
     if throw:
-        detail = ""
-        code = getattr(sol.stats.result, "_value", sol.stats.result)
-        traced = isinstance(code, jax.core.Tracer)  # then nothing is raised
-        if (
-            kw.get("mode") == "reverse"
-            and kw.get("max_steps", 0) > MAX_CHECKPOINTS
-            and not traced
-            and result_name(sol.stats.result) == "max_steps_reached"
-        ):
-            detail = (
+        hints = {}
+        if kw.get("mode") == "reverse" and kw.get("max_steps", 0) > MAX_CHECKPOINTS:
+            hints["max_steps_reached"] = (
                 f" (reverse mode's step budget: {MAX_CHECKPOINTS} attempts, one "
                 "checkpoint each; for longer runs use pidjax.simulate_ad(..., "
                 "mode='reverse', checkpoints=...), which recomputes between "
                 "checkpoints)"
             )
-        _raise_if_failed(sol, detail)
+        _raise_if_failed(sol, hints=hints)
     return sol

@@ -625,16 +625,19 @@ def simulate(
     return sol
 
 
-def _raise_if_failed(sol: Solution, detail: str = "") -> None:
+def _raise_if_failed(sol: Solution, detail: str = "", hints=None) -> None:
     """RuntimeError if a concrete run did not reach t_end; nothing under a
-    trace (the result code then travels in `sol.stats.result`)."""
+    trace (the result code then travels in `sol.stats.result`). `hints`:
+    result name -> text added to the message for that failure."""
     try:
         ok = bool(sol.ok)
     except jax.errors.ConcretizationTypeError:
         return
     if not ok:
+        name = result_name(sol.stats.result)
+        detail += (hints or {}).get(name, "")
         raise RuntimeError(
-            f"simulate failed: {result_name(sol.stats.result)} after "
+            f"simulate failed: {name} after "
             f"{int(sol.stats.steps)} accepted steps{detail}. Pass throw=False to "
             "inspect it."
         )

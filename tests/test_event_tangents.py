@@ -14,26 +14,15 @@ was 3.9e-4 off central differences.
 import jax
 import jax.numpy as jnp
 import numpy as np
+from test_gradients import R_G, scene1_2d  # the single 2D granule
 
 import pidjax
-
-R_G, M_G = 0.023, 0.4  # radius [m] and mass [kg] of one paper granule
-
-
-def _scene(d0, mu):
-    # As tests/test_gradients.py's single 2D granule: 1 mm above the floor,
-    # moving up at 0.3 m/s; ceiling, floor and both side walls within 0.05 s.
-    size = (2 * R_G + 2 * d0, 2 * R_G + 3e-3 + 1e-3)
-    return pidjax.custom_scene(
-        jnp.array([[R_G + d0, R_G + 1e-3]]), R_G, M_G, size,
-        velocities=jnp.array([[0.0, 0.3]]), spins=jnp.array([0.0]), mu=mu,
-    )  # fmt: skip
 
 
 def test_vertical_motion_has_no_tangent_in_the_side_clearance():
     def run(d0):
         sol = pidjax.simulate_ad(
-            _scene(d0, 0.0), F0=5e3, t_end=0.05, tol=1e-11, n_samples=2001
+            scene1_2d(d0, 3e-3, 0.0), F0=5e3, t_end=0.05, tol=1e-11, n_samples=2001
         )
         return sol.velocities[:, 0, :], sol.stats.impacts, sol.positions[:, 0, 1]
 
