@@ -17,6 +17,7 @@ from ._analysis import wavelet_spectrum as wavelet_spectrum
 from ._batch import metrics_ensemble as metrics_ensemble
 from ._batch import run_lanes as run_lanes
 from ._batch import stack_scenes as stack_scenes
+from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._contact import hertz_contact_time as hertz_contact_time
 from ._contact import hertz_max_overlap as hertz_max_overlap
 from ._contact import normal_force as normal_force

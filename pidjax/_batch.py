@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
+from . import _diffrax_compat
 from ._integrate import (
     INVALID_INPUT,
     _check_run_args,
@@ -72,7 +73,9 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
         check_inputs=False,
     )
     out = metrics(sol, envelope=envelope)
-    out["result"] = jnp.where(bad, INVALID_INPUT, sol.stats.result._value)
+    out["result"] = jnp.where(
+        bad, INVALID_INPUT, _diffrax_compat.result_code(sol.stats.result)
+    )
     out["max_overlap"] = sol.stats.max_overlap
     out["max_impact_speed"] = sol.stats.max_impact_speed
     return {k: jnp.asarray(out[k], dtype=jnp.result_type(float)) for k in LANE_KEYS}

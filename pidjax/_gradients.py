@@ -63,15 +63,13 @@ Public: `measure_grad`, `measure_fn`, `simulate_ad`, `MeasureGrad`,
 
 from __future__ import annotations
 
-import functools as ft
-
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
-from diffrax._adjoint import _inner_loop, _outer_loop
 
+from . import _diffrax_compat
 from ._contact import _safe_pow, _tanh, normal_force
 from ._controller import ContactAwareController
 from ._dynamics import (
@@ -149,23 +147,17 @@ def _fold_solve_jvp(primals, tangents):
 class ForwardAdjoint(diffrax.AbstractAdjoint):
     """Forward-mode (jax.jvp) differentiation of `diffeqsolve`: a plain while loop.
 
-    diffrax 0.6.0's `RecursiveCheckpointAdjoint` is a `custom_vjp` (no jvp) and
+    diffrax's `RecursiveCheckpointAdjoint` is a `custom_vjp` (no jvp) and
     `DirectAdjoint` nests bounded loops of depth log16(max_steps). This one
-    runs the solve in a `lax.while_loop`, which jvp differentiates at the cost
-    of carrying the tangents; it cannot be reverse-differentiated.
+    runs the solve in a `lax.while_loop` (`diffrax.ForwardMode` where diffrax
+    has it, >= 0.7), which jvp differentiates at the cost of carrying the
+    tangents; reverse mode raises an error that names the alternative.
     """
 
-    def loop(self, *, throw, passed_solver_state, passed_controller_state, **kwargs):
-        del throw, passed_solver_state, passed_controller_state
-        final_state = self._loop(
-            **kwargs,
-            inner_while_loop=ft.partial(_inner_loop, kind="lax"),
-            outer_while_loop=ft.partial(_outer_loop, kind="lax"),
-        )
-        return eqx.internal.nondifferentiable_backward(
-            final_state,
-            msg="ForwardAdjoint supports forward mode only: use mode='reverse'",
-            symbolic=True,
+    def loop(self, **kwargs):
+        final_state = _diffrax_compat.forward_mode_loop(self, **kwargs)
+        return _diffrax_compat.nondifferentiable_backward(
+            final_state, msg="ForwardAdjoint supports forward mode only: use mode='reverse'"
         )
 
 
@@ -206,25 +198,18 @@ class CheckpointAdjoint(diffrax.RecursiveCheckpointAdjoint):
                 f"save_checkpoints must be an int >= 1, got {self.save_checkpoints!r}"
             )
 
-    def loop(self, *, throw, passed_solver_state, passed_controller_state, **kwargs):
-        del throw, passed_solver_state, passed_controller_state
+    def loop(self, **kwargs):
         if self.checkpoints is None and kwargs.get("max_steps") is None:
             # diffrax's own adjoint makes such a solve non-differentiable.
             raise ValueError(
                 "CheckpointAdjoint: pass checkpoints= or a finite max_steps, so that "
                 "the forward pass's checkpoint buffer can be sized"
             )
-        n = self.save_checkpoints
-
-        def inner_while_loop(*args, checkpoints=None, **kw):
-            del checkpoints  # diffrax passes len(ts)
-            return _inner_loop(*args, kind="checkpointed", checkpoints=n, **kw)
-
-        outer_while_loop = ft.partial(
-            _outer_loop, kind="checkpointed", checkpoints=self.checkpoints
-        )
-        return self._loop(
-            **kwargs, inner_while_loop=inner_while_loop, outer_while_loop=outer_while_loop
+        return _diffrax_compat.checkpointed_loop(
+            self,
+            checkpoints=self.checkpoints,
+            save_checkpoints=self.save_checkpoints,
+            **kwargs,
         )
 
 

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import _diffrax_compat
 from ._contact import hertz_constant
 from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
@@ -54,7 +55,7 @@ _PI_COEFFS["lawson85"] = _PI_COEFFS["lawson8"]
 _REJECT_ORDER_2D = {"lawson8": 9.0, "lawson85": 9.0}
 
 # Result code of a batched lane (`run_lanes`) whose traced inputs are invalid
-# (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6).
+# (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6 and 0.7).
 INVALID_INPUT = 100
 
 
@@ -149,9 +150,11 @@ def result_name(result) -> str:
     code (a lane's `result` from `run_lanes` / `sweep`; `INVALID_INPUT` is
     "invalid_input").
     """
-    names = {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
+    names = _diffrax_compat.result_names()
     names[INVALID_INPUT] = "invalid_input"
-    code = int(getattr(result, "_value", result))
+    if isinstance(result, type(diffrax.RESULTS.successful)):
+        result = _diffrax_compat.result_code(result)
+    code = int(result)
     return names.get(code, f"unknown({code})")
 
 

@@ -20,7 +20,13 @@ jax.config.update("jax_enable_x64", True)  # float64 on CPU (see README)
 
 from ._integrate import SOLVERS  # noqa: E402  (the package is imported already)
 
-EXIT_CODES = """exit codes:
+EXIT_CODES = """compilation cache:
+  compiled programs are kept in $XDG_CACHE_HOME/pidjax/jax (~/.cache/pidjax/jax),
+  so a second run of the same kind of scene starts in seconds; set
+  PIDJAX_COMPILATION_CACHE to another directory, or to 0 to turn it off
+  (Python >= 3.12; JAX 0.4.31 does not cache the solve, see README)
+
+exit codes:
   0  success
   2  bad input: one line on stderr naming the argument and the value
   3  a failed run: a solve that stopped early (step limit, smallest step) or
@@ -502,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of the `pidjax` command."""
     args = build_parser().parse_args(argv)
+    from ._cache import enable_compilation_cache
+
+    enable_compilation_cache()
     n_cpu = getattr(args, "cpu_devices", None)
     if n_cpu:
         # Read when the CPU backend starts, i.e. at the first computation.
