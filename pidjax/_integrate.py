@@ -242,6 +242,41 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
     return ~jnp.stack([jnp.asarray(x, bool) for x in ok])
 
 
+_PLAIN_AD_MESSAGE = (
+    "simulate was differentiated (jax.grad / jax.jvp / jax.jacfwd) without "
+    "differentiable=: the fast solve's derivatives are wrong at contact onsets. "
+    "Pass differentiable='forward' (few inputs) or 'reverse' (many inputs), or "
+    "use pidjax.measure_grad"
+)
+
+
+@jax.custom_jvp
+def _refuse_plain_ad(x):
+    """Identity on a pytree of arrays whose derivative is an error.
+
+    The fast solve steps through contact onsets on a grid that does not move
+    with the inputs, so automatic differentiation through it runs and returns
+    derivatives that can be wrong by orders of magnitude and even in sign; the
+    differentiable solves (`differentiable=`) carry the onsets' tangents.
+    Inputs that are not differentiated (symbolic-zero tangents) pass.
+    """
+    return x
+
+
+def _refuse_plain_ad_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    perturbed = [
+        t for t in jax.tree_util.tree_leaves(dx)
+        if not isinstance(t, jax.custom_derivatives.SymbolicZero)
+    ]  # fmt: skip
+    if perturbed:
+        raise TypeError(_PLAIN_AD_MESSAGE)
+    return x, dx
+
+
+_refuse_plain_ad.defjvp(_refuse_plain_ad_jvp, symbolic_zeros=True)
+
+
 @eqx.filter_jit
 def _solve(
     scene,
@@ -554,11 +589,12 @@ def simulate(
         throw: raise `RuntimeError` if the solve failed (when not traced). With
             `throw=False` the result code is in `sol.stats.result` and `sol.ok`.
         allow_float32: permit float32 (not shown accurate; see README).
-        differentiable: None (the fast solve: `jax.grad` through it runs but
-            its derivatives are wrong at contact onsets, and `jax.jvp` raises),
-            or "forward" / "reverse": solve with `pidjax.simulate_ad` in that
-            AD mode (derivatives checked against finite differences; see
-            `pidjax._gradients`).
+        differentiable: None (the fast solve, which refuses to be
+            differentiated: `jax.grad`, `jax.jvp` or `jax.jacfwd` through it
+            raise a `TypeError` that says what to pass, since its derivatives
+            would be wrong at contact onsets), or "forward" / "reverse": solve
+            with `pidjax.simulate_ad` in that AD mode (derivatives checked
+            against finite differences; see `pidjax._gradients`).
 
     Returns:
         A `Solution` sampled at `fs` on [0, t_end].
@@ -569,7 +605,8 @@ def simulate(
             entry_fraction outside (0, 1); max_steps not a positive integer;
             t_end <= t0; unknown solver; float32 without allow_float32; fewer
             than 2 samples).
-        TypeError: `scene` is not a scene.
+        TypeError: `scene` is not a scene; or the call is differentiated
+            without `differentiable=`.
         RuntimeError: the solve failed and `throw=True`.
         equinox's runtime error (raised when the compiled run starts, also
             inside jit / vmap / grad): traced values that validation could not
@@ -612,14 +649,18 @@ def simulate(
         )  # fmt: skip
     ts = jnp.linspace(0.0, float(t_end), n)
     dtype = jnp.result_type(float)
+    inputs = [jnp.asarray(x, dtype) for x in (F0, t0, tol, entry_fraction, dtmin)]
+    arrays, static = eqx.partition(scene, eqx.is_inexact_array)
+    arrays, inputs = _refuse_plain_ad((arrays, inputs))
+    F0_, t0_, tol_, entry_, dtmin_ = inputs
     sol = _solve(
-        scene,
-        jnp.asarray(F0, dtype),
-        jnp.asarray(t0, dtype),
+        eqx.combine(arrays, static),
+        F0_,
+        t0_,
         ts,
-        jnp.asarray(tol, dtype),
-        jnp.asarray(entry_fraction, dtype),
-        jnp.asarray(dtmin, dtype),
+        tol_,
+        entry_,
+        dtmin_,
         solver_name=solver,
         max_steps=max_steps,
     )

@@ -74,3 +74,22 @@ def test_checkpointed_loop_reverse_mode(save_checkpoints):
 def test_versions_parsed():
     assert compat.DIFFRAX_VERSION >= (0, 6, 0)
     assert compat.HAS_FORWARD_MODE == (compat.DIFFRAX_VERSION >= (0, 7, 0))
+
+
+def test_plain_autodiff_of_simulate_raises_and_says_what_to_pass():
+    # The fast solve's derivative at contact onsets is wrong; differentiating
+    # it must raise, whatever the transform, and name the option to use.
+    import pidjax
+
+    scene = pidjax.paper_scene(1, config=3)
+
+    def r_pid(F0):
+        sol = pidjax.simulate(scene, F0=F0, t_end=0.02, fs=2000.0)
+        return pidjax.metrics(sol)["r_pid"]
+
+    F0 = jnp.asarray(1e3)
+    for transform in (jax.grad, jax.jacfwd, lambda f: lambda x: jax.jvp(f, (x,), (x,))):
+        with pytest.raises(TypeError, match="differentiable='forward'"):
+            transform(r_pid)(F0)
+    # Values alone, and derivatives of other inputs, are unaffected.
+    assert np.isfinite(float(jax.jit(r_pid)(F0)))
