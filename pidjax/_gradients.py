@@ -1042,7 +1042,12 @@ def measure_grad(
     Differentiates `pidjax.metrics(simulate_ad(scene_fn(**params), F0=...))`
     (see `simulate_ad` for what makes the derivative a good one). Compiled
     once per (scene_fn object, parameter names, options): reuse the same
-    `scene_fn` object to avoid recompiling.
+    `scene_fn` object to avoid recompiling. A `jax.jacfwd` of your own
+    function around `simulate(..., differentiable="forward")` is another
+    program (other outputs, other tangents), so JAX compiles it separately:
+    the two share no compilation within a process. Across processes,
+    `pidjax.enable_compilation_cache` keeps each one on disk (Python >= 3.12
+    stack).
 
     Args:
         scene_fn: builds the scene from the parameters other than "F0", e.g.
