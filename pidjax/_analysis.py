@@ -1,6 +1,6 @@
 """Bandwidth, decay time and time-frequency analysis of decaying transients.
 
-Implements Section 3 of the paper (Eq. 7) and SPEC_NOTES section 4:
+Implements Section 3 of the paper (Eq. 7) and docs/paper_reading.md#measures:
 
 * ``rms_bandwidth``: the nonlinear (RMS) bandwidth
   ``dw** = 2 sqrt( int w^2 E(w)^2 dw / int E(w)^2 dw )``, ``E(w) = |F[<v>]|^2``
@@ -66,7 +66,7 @@ of about ``+4 a T exp(-2 a T)``. For the linear oscillator
 +8.1e-5 at T = 10 s, 5e-10 at T = 20 s; it falls below 1e-3 for
 ``T > 7.8 s`` (20 kg; 7.4 s for 18.8 kg). A record that stops while the PS
 still rings gives a too large bandwidth: check convergence in the horizon
-(SPEC_NOTES section 4).
+(docs/paper_reading.md#horizon).
 
 Decay time. ``E_PS`` of a linear oscillator is not a pure exponential: it
 falls in steps (``dE/dt = -C z'^2``); for the impulse response

@@ -24,9 +24,9 @@ to solver accuracy:
 - `W_vis`: viscous (Eq. 2 damping) dissipation.
 - `W_f`: friction dissipation (2D only).
 
-Walls (SPEC_NOTES §1): a granule-wall contact is a contact with an identical
-granule (R_eff = R/2, m_eff = m/2, same E_eff), the side walls moving with z,
-floor and ceiling fixed in y but moving with z in x.
+Walls (docs/paper_reading.md#wall-contact): a granule-wall contact is a contact
+with an identical granule (R_eff = R/2, m_eff = m/2, same E_eff), the side
+walls moving with z, floor and ceiling fixed in y but moving with z in x.
 """
 
 from __future__ import annotations
@@ -422,7 +422,7 @@ class Model2D(_ModelBase):
         # same values, and `simulate` took x0.96 the time per attempt with the
         # same attempts (3 granules, lawson85, tol 1.5e-10, 2 s: `python
         # sweeps/bench_ab.py 66acf0e --granules 3 --t-end 2 --tols 1.5e-10
-        # --solver lawson85`, session 10).
+        # --solver lawson85`).
         rx, ry = rel[:, 0], rel[:, 1]
         w_delta_dot = jnp.stack([-rx, rx, -ry, ry])  # (4, N), = normals @ rel.T
         w_slip = jnp.stack([-ry, ry, rx, -rx]) + R * y.spin  # = tangents @ rel.T

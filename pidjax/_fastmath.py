@@ -5,7 +5,7 @@ element at a time. The step loop calls them at every stage: the free flow of
 the PS (`ps_free_flow`: one exp, one cos, one sin per flow, two flows per
 stage), the half-sine shock, and the friction law's tanh over every candidate
 contact (`_tanh`). A profile of `simulate` (3 granules, lawson85, 2 s; `perf
-record`, session 9) put 23 % of the run time in libm. The same functions
+record`) put 23 % of the run time in libm. The same functions
 written as range reduction and a polynomial compile to a few dozen
 multiply-adds that XLA fuses with their neighbours and vectorises over
 candidates.

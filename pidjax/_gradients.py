@@ -1,4 +1,4 @@
-"""Pathwise derivatives of the paper's measures through the solve (issue 7, part 1).
+"""Pathwise derivatives of the paper's measures through the solve.
 
 What is differentiated. `simulate_ad` is `simulate` with a chosen AD mode:
 the derivative returned is that of the *numerical* solution, on its own
@@ -27,9 +27,9 @@ to the shock amplitude `F0`. Two measures make that derivative a good one
 Verified (tests/test_gradients.py, 1e-4 against central differences): 1
 granule in d0, F0, E, alpha_n; the 3-granule stack in mu and d0 before the
 top granule reaches the ceiling; one 2D granule against walls and ceiling
-in d0 and dv (d r_ps / d d0 there was 1.6e-4 off until session 14, when
-step ends began to carry the tangent of the event ahead; since then within
-the differences' own spread, 5e-5); with the top
+in d0 and dv (within the differences' own spread, 5e-5, because step ends
+carry the tangent of the event ahead: with the last event's, d r_ps / d d0
+there is 1.6e-4 off); with the top
 granule of the stack against the ceiling, dv to 6e-5 (tested at 5e-4,
 the central differences' own noise there; 1.4e-2 before the friction
 impulses). docs/gradients.md has the tables.
@@ -46,7 +46,7 @@ last-bit round-off rarely moves it) must come out the same as the forward
 pass's. Reverse and forward mode agree to the grid's noise (<= 7e-6;
 3.4e-3 before both measures, docs/gradients.md).
 Forward mode is the cheaper for 1-2 parameters; at 3 the two are about
-even (docs/gradients.md, session 14, over the values-only `simulate_ad`:
+even (docs/gradients.md, over the values-only `simulate_ad`:
 1 granule over 10 s, forward mode 1.8x for 1 parameter, 3.2x for 3, reverse
 mode 3.9x for one measure; 3 granules over 0.3 s 2.0x, 4.4x and 3.9x; that
 primal costs 1.7x and 5.6x `simulate`).
@@ -108,7 +108,7 @@ def _inverse_no_pivot(A):
 
     A `fori_loop` over the columns, not a Python loop: the same run time, and
     the 3-granule forward-mode gradient compiled in 88 s against 111 s
-    unrolled (97 s with `jnp.linalg.solve`; session 10, ad hoc).
+    unrolled (97 s with `jnp.linalg.solve`; ad hoc).
     """
     n = A.shape[0]
     tab = jnp.concatenate([A, jnp.eye(n, dtype=A.dtype)], axis=1)
@@ -180,7 +180,7 @@ class CheckpointAdjoint(diffrax.RecursiveCheckpointAdjoint):
     against 2 checkpoints: 7e-13). Measured (1
     granule, 10 s, tol 1e-9, `jax.value_and_grad` of r_pid + 1e-3
     bandwidth_ps in d0, 25 000 outer checkpoints, over the values-only
-    solve, medians of 5; two ad-hoc runs, session 13): `len(ts)` 7.8x and
+    solve, medians of 5; two ad-hoc runs): `len(ts)` 7.8x and
     7.8x; 1: 8.3x; 2: 5.4x; 4: 4.2x and 4.4x; 8: 4.2x; 16: 4.7x; 64: 6.4x.
     On 0.05 s the derivative agrees with diffrax's to 5e-14; on the 3-granule
     stack over 0.3 s (601 samples) the time is the same (3.6x).
@@ -666,7 +666,8 @@ class TangentController(ContactAwareController):
     """
 
     kappa_max: float = 1e-4
-    # False: the rule before session 14 (kept for A/B checks).
+    # False: step ends carry the last event's tangent, not the one ahead (for A/B
+    # checks: it leaves d r_ps / d d0 of one 2D granule 1.6e-4 off).
     onset_ahead: bool = eqx.field(static=True, default=True)
 
     def adapt_step_size(
@@ -697,8 +698,8 @@ class TangentController(ContactAwareController):
 # some contact is closed (`TangentController.onset_ahead`). The stack against
 # the ceiling (dv = 1 mm, 0.02 s), d r_pid / d d0 against central
 # differences (spread 6.3e-5): 6.5e-4 with 1 (the step's own length), 4.1e-4
-# with 2, -8.6e-5 with 4, 8 and 16 alike, NaN with no bound (ad hoc, session
-# 14). One 2D granule: its largest error 1.4e-5 with 1, 5.1e-5 with 4 (d r_ps
+# with 2, -8.6e-5 with 4, 8 and 16 alike, NaN with no bound (ad hoc). One
+# 2D granule: its largest error 1.4e-5 with 1, 5.1e-5 with 4 (d r_ps
 # / d d0, where the differences' own spread is 2.6e-5).
 EVENT_REACH = 4.0
 

@@ -367,7 +367,7 @@ def custom_scene(
 
 
 # --------------------------------------------------------------------------
-# The paper's topologies (SPEC_NOTES §2).
+# The paper's topologies (docs/paper_reading.md#initial-topologies).
 
 # Table 3: (m [kg], R [m], d0 [m]) for 1 and 2 granules.
 _TABLE3 = {1: (1.2, 33.2e-3, 0.4e-3), 2: (0.6, 26.3e-3, 6.0e-3)}
@@ -379,8 +379,8 @@ _TABLE4 = {
 }
 
 # Two-granule gap triples (left wall | between | right wall) in units of d0;
-# inferred from the text (SPEC_NOTES §2): Configs 1 and 4 symmetric, Config 4
-# has the touching pair centred.
+# inferred from the text (docs/paper_reading.md#two-granules): Configs 1 and 4
+# symmetric, Config 4 has the touching pair centred.
 TWO_GRANULE_GAPS = {
     1: (0.0, 1.0, 0.0),
     2: (0.0, 0.5, 0.5),
@@ -394,7 +394,7 @@ ONE_GRANULE_GAPS = {1: (1.0, 1.0), 2: (2.0, 0.0), 3: (0.0, 2.0)}
 
 
 def _stack_layout(R, d0, dv, rows):
-    """Positions and container size of the Table 4 stacks (SPEC_NOTES §2).
+    """Positions and container size of the Table 4 stacks (docs/paper_reading.md#stacks).
 
     Bottom row touches the floor and both side walls with `d0` between
     neighbours; each upper granule sits in the groove of the two below it; a
@@ -419,7 +419,7 @@ def _stack_layout(R, d0, dv, rows):
 
 
 def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs) -> Scene:
-    """One of the paper's PS + PID scenes (Sect. 2, Tables 1-4, SPEC_NOTES §2).
+    """One of the paper's PS + PID scenes (Sect. 2, Tables 1-4; docs/paper_reading.md).
 
     Args:
         n_granules: 0 (the PID-less PS of mass M = 20 kg), 1, 2 (1D), 3, 5, 8 (2D).

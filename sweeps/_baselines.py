@@ -1,7 +1,7 @@
-"""Independent baselines for the work-precision benchmark (issue 5).
+"""Independent baselines for the work-precision benchmark (docs/work_precision.md).
 
 A second implementation of the PS + PID model, written from the paper (Eq. 1-6,
-Tables 1-4) and SPEC_NOTES, in numpy + numba, sharing no code with `pidjax`:
+Tables 1-4) and docs/paper_reading.md, in numpy + numba, sharing no code with `pidjax`:
 
 - 1D: N granules on x, side walls moving with z, no friction, no rotation.
 - 2D: N granules in the plane, walls left/right (moving with z), floor and

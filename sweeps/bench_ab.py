@@ -14,7 +14,7 @@ the step attempts, the time per attempt and the ratios new / base.
 (`pidjax.simulate_ad`, forward mode, r_pid of `metrics`), `--run jvp` its
 value and forward-mode derivative in the clearance d0 (`jax.jvp`); both also
 time the working tree's `simulate` at the same tolerance in the same rounds
-and print the ratio to it (issue 7's "value-and-grad against a forward run").
+and print the ratio to it (the cost of a value and gradient against a forward run).
 
     python sweeps/bench_ab.py HEAD --granules 3 --t-end 0.3 --tols 1e-9 --run jvp
 """

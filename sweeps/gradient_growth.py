@@ -1,4 +1,4 @@
-"""Growth of the pathwise derivative with horizon and impact count (issue 7).
+"""Growth of the pathwise derivative with horizon and impact count (docs/gradients.md).
 
 1 granule, Config 1, 5 kN, d0 = 0.4 mm: d r_pid / d d0 and d bandwidth_ps /
 d d0 over horizons 0.05 .. 10 s (forward mode, `pidjax.gradient_growth`),

@@ -10,7 +10,7 @@ estimates of dJ/dtheta [% per unit log d0], at each horizon T:
   K pairs, forward runs only.
 - pathwise: the ensemble mean of df/dtheta = d0 df/dd0 at the same 2K designs,
   from forward-mode derivatives through the solve (`pidjax._gradients.measure_fn`,
-  part 1 of issue 7; one compilation for every horizon: t_end is traced).
+  docs/gradients.md; one compilation for every horizon: t_end is traced).
 
 Setting: 1 granule, Config 1, F0 = 5 kN, d0 = 0.4 mm, sigma = 0.05. Then the
 unbiasedness table at converged horizons: score vs FD (and pathwise for

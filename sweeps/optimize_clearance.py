@@ -1,4 +1,6 @@
-"""Container design study (SPEC_NOTES §5): 3 granules at F0 = 5 kN, grid vs optimizer.
+"""Container design study: 3 granules at F0 = 5 kN, grid vs optimizer.
+
+The paper's optimum: docs/paper_reading.md#what-the-paper-reports.
 
 Maximizes the smoothed eventual PID dissipation r_pid [%] and, separately, the
 smoothed PS bandwidth bandwidth_ps [rad/s] over d0 (dv at the paper's 11.4 mm),

@@ -1,4 +1,4 @@
-"""Independent references and shared checks for the hard cases (issue 6).
+"""Independent references and shared checks for the hard cases (docs/hard_cases.md).
 
 Nothing here calls pidjax's physics to make a truth: bounds and references are
 closed forms derived in the docstrings, or scipy integrals of the equations
@@ -286,7 +286,7 @@ def assert_hard(
     lower=None,
     chain=False,
 ):
-    """The checks every hard case makes (issue 6); returns the `Measure`.
+    """The checks every hard case makes (docs/hard_cases.md); returns the `Measure`.
 
     - the run reached t_end (`sol.ok`; with throw=True a failure already
       raised, naming its result code);
@@ -385,7 +385,7 @@ def alpha_for_restitution(e: float) -> float:
 
 
 # --------------------------------------------------------------------------
-# An independent 1D model (numpy + scipy), from SPEC_NOTES section 1
+# An independent 1D model (numpy + scipy), from docs/paper_reading.md#the-system
 
 
 def reference_1d(
@@ -394,9 +394,9 @@ def reference_1d(
     """PS + N granules on a line, Eq. 1-2 written again, integrated by DOP853.
 
     State (z, z', x_i, v_i, E_in, W_vis). Walls at z and z + L (wall law: R_eff
-    = R/2, m_eff = m/2 in the damping, as SPEC_NOTES), pairs with the reduced
-    radius and mass. Returns the scipy solution (dense output) and a function
-    giving the contact overlaps of a state.
+    = R/2, m_eff = m/2 in the damping, as docs/paper_reading.md#wall-contact),
+    pairs with the reduced radius and mass. Returns the scipy solution (dense
+    output) and a function giving the contact overlaps of a state.
     """
     x0 = np.asarray(x0, float)
     n = x0.size

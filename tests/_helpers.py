@@ -16,7 +16,7 @@ from scipy.special import beta as beta_function
 
 import pidjax
 
-# Table 1-2 of the paper (SPEC_NOTES section 1), written out again.
+# Table 1-2 of the paper (docs/paper_reading.md#the-system), written out again.
 M_TOTAL = 20.0  # kg
 K_PS = 8.0e4  # N/m
 C_PS = 25.30  # N s/m

@@ -26,7 +26,7 @@ from pidjax._analysis import (
 
 FORMS = ("spectral", "time")
 
-# Linear PS of the paper (Table 1; SPEC_NOTES section 1).
+# Linear PS of the paper (Table 1; docs/paper_reading.md#the-system).
 K_PS = 8.0e4  # N/m
 C_PS = 25.30  # N s/m
 

@@ -1,4 +1,6 @@
-"""Contact physics of simulated impacts against closed forms (Eq. 2, SPEC_NOTES §1).
+"""Contact physics of simulated impacts against closed forms.
+
+Eq. 2 as read in docs/paper_reading.md#contact-laws.
 
 - Elastic (alpha_n = 0) head-on impacts, granule on granule and granule on an
   immobile wall: contact time and peak overlap against Hertz's closed forms.
@@ -201,7 +203,7 @@ def _check_restitution(e, e_tight, alpha):
 @KINDS
 def test_restitution_is_independent_of_speed_and_size(kind, alpha):
     # Pair: m_eff = m/2 in inertia and damping -> alpha_n. Heavy wall: inertia m,
-    # damping m/2 -> alpha_n/sqrt(2) (SPEC_NOTES §1, wall law).
+    # damping m/2 -> alpha_n/sqrt(2) (docs/paper_reading.md#wall-contact).
     speeds, sizes = (1e-3, 1e-1, 1.0), (SIZES[0], SIZES[2])
     e = _restitutions(kind, speeds, sizes)
     e_tight = _restitutions(kind, speeds, sizes, tol=1e-11)

@@ -1,4 +1,4 @@
-"""Hard cases for the simulator (issue 6): strong, grazing, simultaneous,
+"""Hard cases for the simulator (docs/hard_cases.md): strong, grazing, simultaneous,
 chattering, frictional, stiff, long and tiny runs, and the silent failures of
 adaptive solvers.
 
@@ -214,7 +214,7 @@ def test_metrics_continuous_across_touch_threshold():
         sol, _ = run(scene, F0=F_cf * f, t_end=10.0)
         out[key] = {k: float(v) for k, v in pidjax.metrics(sol).items()}
     below, above, far = out["below"], out["above"], out["far"]
-    # Below: the linear 18.8 kg PS, C/m and m/C (SPEC_NOTES section 4).
+    # Below: the linear 18.8 kg PS, C/m and m/C (docs/paper_reading.md#linear-references).
     assert below["impacts"] == 0 and below["r_pid"] == 0.0
     assert below["bandwidth_ps"] == pytest.approx(C_PS / M_PS, rel=1e-4)
     assert below["decay_time_ps"] == pytest.approx(M_PS / C_PS, rel=1e-5)

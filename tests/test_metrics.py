@@ -1,4 +1,4 @@
-"""`metrics` on runs with closed-form answers (SPEC_NOTES §4).
+"""`metrics` on runs with closed-form answers (docs/paper_reading.md#linear-references).
 
 Linear references: the PID-less PS of 20 kg has bandwidth C/m = 1.265 rad/s,
 decay time m/C = 0.7905 s, product 1; a PID whose granule never touches a wall

@@ -69,7 +69,7 @@ def _execute(path: Path, env: dict) -> str:
 
 
 # 01 and 05 run by default; the other three (67 s of a 647-s default run on
-# 2 cores, session 10's --durations) are slow, and `.ci/run` runs them in a
+# 2 cores, by --durations) are slow, and `.ci/run` runs them in a
 # second pass after README's test command.
 DEFAULT_NOTEBOOKS = ("01_quick_start", "05_design")
 

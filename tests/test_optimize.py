@@ -1,4 +1,6 @@
-"""The smoothed design objective, its gradient estimators and the optimizer (issue 7).
+"""The smoothed design objective, its gradient estimators and the optimizer.
+
+The study behind them: docs/design.md.
 
 Closed forms first (the estimators and the optimizer on analytic objectives,
 by replacing the simulation), then the real simulator: a no-impact case with
@@ -189,7 +191,8 @@ def test_box_whose_smoothing_leaves_valid_stacks_is_refused():
 
 def test_no_impact_smoothed_bandwidth_is_the_linear_one():
     # At 100 N the PS amplitude (0.05 mm) stays below d0 for every sampled clearance:
-    # r_pid = 0 and bandwidth_ps = C / m_ps of the 18.8-kg PS (SPEC_NOTES §4).
+    # r_pid = 0 and bandwidth_ps = C / m_ps of the 18.8-kg PS
+    # (docs/paper_reading.md#linear-references).
     kw = dict(params=("d0",), F0=100.0, sigma=0.05, t_end=10.0)
     J = pidjax.smoothed_objective(1, [[4e-4]], objective="bandwidth_ps", samples=2, **kw)
     assert J["value"][0] == pytest.approx(25.30 / 18.8, rel=1e-3)

@@ -1,7 +1,7 @@
 """Scenes: validation of `custom_scene` / `paper_scene`, and the paper's topologies.
 
-Truths: Tables 3-4 of the paper and SPEC_NOTES §2 (gap triples, stack layout),
-derived again here in numpy from R, d0 and dv.
+Truths: Tables 3-4 of the paper and docs/paper_reading.md#initial-topologies (gap
+triples, stack layout), derived again here in numpy from R, d0 and dv.
 """
 
 import jax.numpy as jnp
@@ -180,7 +180,7 @@ def test_paper_scene_validation(args, kwargs, match):
 
 
 # --------------------------------------------------------------------------
-# 9. Paper topologies (Table 3-4, SPEC_NOTES §2)
+# 9. Paper topologies (Table 3-4, docs/paper_reading.md#initial-topologies)
 
 
 def test_pidless_scene():
@@ -202,7 +202,8 @@ def test_one_granule_configs(config, gaps):
     np.testing.assert_array_equal(s.velocities, 0.0)
 
 
-TWO_GAPS = {  # SPEC_NOTES §2, (left wall | between | right wall) in units of d0
+# docs/paper_reading.md#two-granules: (left wall | between | right wall) in units of d0.
+TWO_GAPS = {
     1: (0.0, 1.0, 0.0),
     2: (0.0, 0.5, 0.5),
     3: (0.5, 0.5, 0.0),
@@ -235,7 +236,7 @@ def test_two_granule_mirror_configs():
         np.testing.assert_allclose(pa, (111.2e-3 - pb)[::-1], rtol=0, atol=1e-15)
 
 
-# Table 4: (m, R, d0, dv, rows); SPEC_NOTES §2 sizes (d1, d2) [m] to 0.05 mm.
+# Table 4: (m, R, d0, dv, rows); docs/paper_reading.md#stacks sizes (d1, d2) [m] to 0.05 mm.
 TABLE4 = {
     3: (0.4, 23.0e-3, 7.0e-3, 11.4e-3, (2, 1), (99.0e-3, 95.0e-3)),
     5: (0.24, 19.4e-3, 7.0e-3, 29.9e-3, (3, 2), (130.4e-3, 100.0e-3)),
@@ -266,7 +267,7 @@ def test_stack_geometry(n):
     assert d2 == pytest.approx(d2_tab, abs=0.05e-3)
     pos_ref, d1_ref, d2_ref, rise = _stack_reference(R, d0, dv, rows)
     assert d1 == pytest.approx(d1_ref, rel=1e-14) and d2 == pytest.approx(d2_ref, rel=1e-14)
-    # Row spacing of SPEC_NOTES: 37.6, 31.32, 27.16 mm.
+    # Row spacing of docs/paper_reading.md#stacks: 37.6, 31.32, 27.16 mm.
     assert rise == pytest.approx({3: 37.6e-3, 5: 31.32e-3, 8: 27.16e-3}[n], abs=0.01e-3)
     # Same granules, in any order.
     pos = np.asarray(s.positions)

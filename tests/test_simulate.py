@@ -1,4 +1,4 @@
-"""Whole-run physics of `pidjax.simulate` (Eq. 1-6, SPEC_NOTES §1-3).
+"""Whole-run physics of `pidjax.simulate` (Eq. 1-6, docs/paper_reading.md).
 
 - Energy balance on every paper scene, and its fall with the tolerance.
 - The no-impact run against the closed-form response of the 18.8 kg PS.

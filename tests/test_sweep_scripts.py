@@ -2,11 +2,10 @@
 
 The 1D figure scripts run in the default suite; the 2D ones (each compiles a
 new scene kind) are marked slow (`python -m pytest -m slow`), as are the two
-smokes that compile the most: bench_goal (87 s) and bench_ab's jvp run (77 s;
-`--durations` on the default suite, which had grown to 17 min on this 2-core
-machine in session 9). In session 10 bench_core and bench_ab's simulate run
-(14 s each) joined them: `.ci/run` runs these benchmark smokes in a second
-pass after README's test command.
+smokes that compile the most: bench_goal (87 s) and bench_ab's jvp run (77 s,
+by `--durations` on the default suite on a 2-core machine), and bench_core and
+bench_ab's simulate run (14 s each): `.ci/run` runs these benchmark smokes in a
+second pass after README's test command.
 """
 
 import json
