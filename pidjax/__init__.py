@@ -38,6 +38,7 @@ from ._gradients import measure_grad as measure_grad
 from ._gradients import simulate_ad as simulate_ad
 from ._integrate import INVALID_INPUT as INVALID_INPUT
 from ._integrate import SOLVERS as SOLVERS
+from ._integrate import ContactStrainWarning as ContactStrainWarning
 from ._integrate import SamplingWarning as SamplingWarning
 from ._integrate import Solution as Solution
 from ._integrate import SolverStats as SolverStats
@@ -55,6 +56,7 @@ from ._scene import Scene1D as Scene1D
 from ._scene import Scene2D as Scene2D
 from ._scene import custom_scene as custom_scene
 from ._scene import paper_scene as paper_scene
+from ._sweep import ChunkWarning as ChunkWarning
 from ._sweep import sweep as sweep
 
 try:

@@ -34,15 +34,20 @@ import numpy as np
 
 from ._integrate import (
     INVALID_INPUT,
+    MAX_OUTPUT_BYTES,
     _check_run_args,
     _input_flags,
+    _output_channels,
     _ps_frequency,
+    _require_count,
+    _require_finite_positive,
     _solve,
+    _warn_if_strained,
 )
 from ._metrics import METRIC_KEYS, metrics
 from ._scene import Scene1D, Scene2D
 
-LANE_KEYS = METRIC_KEYS + ("result", "max_overlap", "max_impact_speed")
+LANE_KEYS = METRIC_KEYS + ("result", "max_overlap", "max_impact_speed", "max_strain")
 
 
 def stack_scenes(scenes):
@@ -58,7 +63,7 @@ def stack_scenes(scenes):
 def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope):
     # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
     # which would stop the whole batch: the lane is marked INVALID_INPUT.
-    bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin))
+    bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1]))
     sol = _solve(
         scene,
         F0,
@@ -75,6 +80,7 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
     out["result"] = jnp.where(bad, INVALID_INPUT, sol.stats.result._value)
     out["max_overlap"] = sol.stats.max_overlap
     out["max_impact_speed"] = sol.stats.max_impact_speed
+    out["max_strain"] = sol.stats.max_strain
     return {k: jnp.asarray(out[k], dtype=jnp.result_type(float)) for k in LANE_KEYS}
 
 
@@ -102,6 +108,14 @@ def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple
     return jax.jit(per_device)
 
 
+def _lanes_held(mode, n_lanes, pad_to, n_devices) -> int:
+    """Lanes whose series are in memory at once: one per device in "map",
+    every (padded) lane in "vmap"."""
+    total = max(n_lanes, pad_to if isinstance(pad_to, int) else 0)
+    devices = n_devices if isinstance(n_devices, int) and n_devices > 0 else None
+    return total if mode == "vmap" else min(devices or jax.local_device_count(), total)
+
+
 def run_lanes(
     scenes,
     F0s,
@@ -118,6 +132,7 @@ def run_lanes(
     mode: str = "map",
     n_devices: int | None = None,
     pad_to: int | None = None,
+    max_output_bytes: float = MAX_OUTPUT_BYTES,
 ) -> dict:
     """Run a batch of lanes and return their measures.
 
@@ -132,14 +147,19 @@ def run_lanes(
             capped at the lane count).
         pad_to: pad the batch to this many lanes (repeating the last one), so
             that batches of different sizes share one compilation.
+        max_output_bytes: ceiling on the estimated series held at once (one
+            lane per device with "map", every lane with "vmap"), as
+            `simulate` [bytes].
 
     Returns:
         A dict of numpy arrays of shape (lanes,), keyed by `LANE_KEYS`
         (`metrics` keys plus the diffrax `result` code, `max_overlap` [m],
-        `max_impact_speed` [m/s]). A failed lane keeps its result code; it is
-        never dropped and never stops the others. A lane whose scene or F0 is
-        invalid (`pidjax._integrate._input_flags`: e.g. a granule inside a
-        wall, a non-finite constant) gets the code `INVALID_INPUT` (100,
+        `max_impact_speed` [m/s], `max_strain` [-]; a lane beyond Hertz
+        theory's range gives one `ContactStrainWarning`). A failed lane
+        keeps its result code; it is never dropped and never stops the
+        others. A lane whose scene or F0 is invalid
+        (`pidjax._integrate._input_flags`: e.g. a granule inside a wall, a
+        non-finite constant) gets the code `INVALID_INPUT` (100,
         "invalid_input" for `result_name`) and measures that mean nothing.
 
     Raises:
@@ -162,6 +182,8 @@ def run_lanes(
         F0=F0s, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
         entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
         lanes=int(scenes.ps.m.shape[0]), f_ps=_ps_frequency(scenes),
+        channels=_output_channels(scenes), max_output_bytes=max_output_bytes,
+        copies=_lanes_held(mode, int(scenes.ps.m.shape[0]), pad_to, n_devices),
     )  # fmt: skip
     for name, value in (("n_devices", n_devices), ("pad_to", pad_to)):
         if value is not None:
@@ -203,7 +225,9 @@ def run_lanes(
         args = jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev)
         parts.append(run(*args))
     out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
-    return {k: np.asarray(v)[:n] for k, v in out.items()}
+    out = {k: np.asarray(v)[:n] for k, v in out.items()}
+    _warn_if_strained(np.where(out["result"] == 0, out["max_strain"], 0.0))
+    return out
 
 
 def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
@@ -211,6 +235,21 @@ def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
     xi = np.random.default_rng(seed).standard_normal(n)
     xi[0] = 0.0
     return float(F0) * (1.0 + scale * xi)
+
+
+def _check_ensemble_args(*, F0, n, scale) -> None:
+    """ValueError naming F0 (a finite positive force [N]), n (an integer >= 1)
+    or scale (finite, >= 0) of `metrics_ensemble`."""
+    _require_count("n", n)
+    _require_finite_positive("F0", F0)
+    try:
+        scale_c = float(scale)
+    except (TypeError, ValueError):
+        scale_c = float("nan")
+    if not (np.isfinite(scale_c) and scale_c >= 0):
+        raise ValueError(
+            f"scale must be a finite relative perturbation >= 0, got {scale!r}"
+        )
 
 
 def metrics_ensemble(
@@ -243,6 +282,7 @@ def metrics_ensemble(
         >>> round(float(e["bandwidth_ps"]["mean"]), 3)
         1.265
     """
+    _check_ensemble_args(F0=F0, n=n, scale=scale)
     kwargs.setdefault("t_end", 10.0)
     F0s = ensemble_F0(F0, n, scale, seed)
     scenes = stack_scenes([scene] * n)

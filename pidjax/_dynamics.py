@@ -212,9 +212,34 @@ class _ModelBase(eqx.Module):
     def total_mass(self):
         return self.scene.ps.m + jnp.sum(self.scene.masses)
 
-    def velocity_scale(self):
+    def shock_velocity(self):
         """PS velocity after the shock with the granules co-moving [m/s]."""
         return 2.0 * jnp.abs(self.shock.F0) * self.shock.t0 / (jnp.pi * self.total_mass)
+
+    def initial_speed(self):
+        """Largest granule speed at t = 0, spin times radius included [m/s]
+        (0 for a scene at rest)."""
+        s = self.scene
+        speeds = [jnp.abs(s.velocities).reshape(-1)]
+        if hasattr(s, "spins"):
+            speeds.append(jnp.abs(s.spins * s.radii))
+        return jnp.max(jnp.concatenate(speeds), initial=0.0)
+
+    def initial_kinetic_energy(self):
+        """Kinetic energy of the granules at t = 0, rotation included [J]."""
+        s = self.scene
+        v2 = s.velocities**2 if s.velocities.ndim == 1 else jnp.sum(s.velocities**2, -1)
+        E = 0.5 * jnp.sum(s.masses * v2)
+        if hasattr(s, "spins"):
+            E = E + 0.5 * jnp.sum(0.4 * s.masses * s.radii**2 * s.spins**2)
+        return E
+
+    def velocity_scale(self):
+        """The larger of the post-shock PS velocity (`shock_velocity`) and the
+        scene's own largest speed at t = 0 (`initial_speed`) [m/s]: a scene
+        driven by initial velocities (a bare collision, a drop test) has its
+        own scale, however weak the shock."""
+        return jnp.maximum(self.shock_velocity(), self.initial_speed())
 
     def length_scale(self):
         """Length that position errors are measured against [m].
@@ -231,8 +256,11 @@ class _ModelBase(eqx.Module):
         return jnp.min(hertz_max_overlap(s.masses, s.radii / 2, E_eff, V))
 
     def energy_scale(self):
-        """Kinetic energy of the whole system at the velocity scale [J]."""
-        return 0.5 * self.total_mass * self.velocity_scale() ** 2
+        """Kinetic energy of the whole system at the shock's velocity scale
+        plus the granules' kinetic energy at t = 0 [J]: the energy the run
+        has to account for, shock or initial motion."""
+        shock = 0.5 * self.total_mass * self.shock_velocity() ** 2
+        return shock + self.initial_kinetic_energy()
 
     def ps_energy(self, y):
         """`E_PS = m z'^2/2 + K z^2/2` (Eq. 3) [J]."""

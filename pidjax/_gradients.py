@@ -824,7 +824,7 @@ def _solve_ad(
     # changes XLA's round-off, hence the adaptive grid, hence the pathwise
     # derivative by ~2e-5 (measured on d r_ps / d E), and these solves exist
     # for their derivatives.
-    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
+    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1])
     ys = eqx.branched_error_if(
         sol.ys[0], jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES
     )

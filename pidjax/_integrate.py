@@ -64,8 +64,60 @@ INVALID_INPUT = 100
 SAMPLES_PER_PS_PERIOD = 40
 
 
+# Default ceiling on the estimated size of a run's sampled output (samples x
+# channels x 8 bytes, `_output_channels`): 2 GiB. The 10-s paper runs need
+# 0.5-9 MB; a grid beyond this (say fs = 1e10 Hz) would exhaust memory after
+# minutes of compiling and solving. Raise it with `max_output_bytes=`.
+MAX_OUTPUT_BYTES = 2**31
+
+
+def _output_channels(scene) -> int:
+    """Float64 series a run keeps per sample: the flat state (z, z', positions,
+    velocities, spins, the ledger integrals), the sample time and the six
+    ledger channels of the `Solution`."""
+    N = int(scene.radii.shape[-1])
+    state = 2 + 2 * N + 3 if isinstance(scene, Scene1D) else 2 + 5 * N + 4
+    return state + 1 + 6
+
+
 class SamplingWarning(UserWarning):
     """The output grid (fs) is too coarse for the measures; the run is unaffected."""
+
+
+# Largest strain (overlap / radius) up to which Hertz theory is taken to hold.
+# Hertz's law assumes a contact radius a small against the radius: a =
+# sqrt(R_eff delta), so a / R = sqrt(delta / R) for a granule on a wall
+# (R_eff = R) and 0.71 sqrt(delta / R) for two equal granules. The usual
+# bound a / R <= 0.1 (Johnson, Contact Mechanics, Sect. 4.2: the half-space
+# and parabolic-profile approximations) is delta / R <= 1 %. Steel yields far
+# earlier (the mean Hertz pressure reaches the yield stress of a 1 GPa steel
+# near delta / R ~ 1e-4): the elastic law is then an idealisation, as in the
+# paper, and above 1 % even its geometry no longer holds.
+HERTZ_STRAIN_LIMIT = 1e-2
+
+
+class ContactStrainWarning(UserWarning):
+    """A contact went beyond the range of Hertz theory (largest overlap /
+    radius above `HERTZ_STRAIN_LIMIT`); the run integrated the law as given."""
+
+
+def _warn_if_strained(max_strain, stacklevel=3) -> None:
+    """One `ContactStrainWarning` if the largest strain of a run (or of any
+    lane, an array) exceeds `HERTZ_STRAIN_LIMIT`; nothing under a trace."""
+    try:
+        worst = float(np.nanmax(np.asarray(max_strain, dtype=float), initial=0.0))
+    except (TypeError, jax.errors.ConcretizationTypeError,
+            jax.errors.TracerArrayConversionError):  # fmt: skip
+        return
+    if worst > HERTZ_STRAIN_LIMIT:
+        warnings.warn(
+            f"the largest contact strain (overlap / radius) was {worst:.3g}, above "
+            f"{HERTZ_STRAIN_LIMIT:g}: Hertz theory no longer applies (contact "
+            "radius over a tenth of the granule's); the results integrate the "
+            "contact law beyond its range",
+            ContactStrainWarning,
+            stacklevel=stacklevel,
+        )
 
 
 def _ps_frequency(scene):
@@ -82,6 +134,22 @@ def _ps_frequency(scene):
     return float(np.max(f)) if f.size and np.all(np.isfinite(f)) else None
 
 
+def _has_initial_motion(scene):
+    """True where a granule moves or spins at t = 0 (JAX boolean; may be traced)."""
+    moving = jnp.any(scene.velocities != 0)
+    if isinstance(scene, Scene2D):
+        moving = moving | jnp.any(scene.spins != 0)
+    return moving
+
+
+def _moves_at_start(scene):
+    """`_has_initial_motion` as a Python bool, or None if the scene is traced."""
+    try:
+        return bool(_has_initial_motion(scene))
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
+        return None
+
+
 class SolverStats(eqx.Module):
     """Solver statistics of a run.
 
@@ -92,6 +160,9 @@ class SolverStats(eqx.Module):
         max_overlap: largest overlap at a step end [m].
         max_impact_speed: largest closing speed at an onset [m/s].
         result: diffrax result code (`diffrax.RESULTS`).
+        max_strain: `max_overlap` over the smallest granule radius [-]
+            (the largest contact strain, exact for equal radii; Hertz
+            theory holds up to `HERTZ_STRAIN_LIMIT`, 1 %).
     """
 
     steps: Array
@@ -100,6 +171,7 @@ class SolverStats(eqx.Module):
     max_overlap: Array
     max_impact_speed: Array
     result: diffrax.RESULTS
+    max_strain: Array
 
 
 class Solution(eqx.Module):
@@ -185,10 +257,11 @@ _INPUT_MESSAGES = (
     "positions, velocities, spins (traced) must be finite",
     "positions, d0, dv (traced layout): a granule overlaps a wall or another "
     "granule at t = 0, or lies outside the container",
+    "t0 (traced): t_end must exceed the shock duration t0",
 )
 
 
-def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
+def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, t_end=None):
     """One boolean per entry of `_INPUT_MESSAGES`: True where that input is invalid.
 
     The checks `custom_scene` and `simulate` make on concrete values, made
@@ -196,7 +269,9 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
     clearance an optimiser drives negative): finite, positive where
     physical, nu in (-1, 0.5), an underdamped PS, and the initial layout
     (every initial overlap, walls and pairs, at most `OVERLAP_TOL` times the
-    largest radius). Written as `~(x > 0)` so that NaN is flagged.
+    largest radius), and `t0 < t_end` (with `t_end`, the horizon [s]). F0
+    may be zero where the scene moves at t = 0 (`_has_initial_motion`).
+    Written as `~(x > 0)` so that NaN is flagged.
     """
 
     def finite(*xs):
@@ -219,8 +294,9 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
     overlap = jnp.max(model.overlaps(model.initial_state()), initial=-jnp.inf)
     R_max = jnp.max(scene.radii, initial=1.0)
+    F0_ok = positive(F0) | (finite(F0) & (F0 == 0) & _has_initial_motion(scene))
     ok = [
-        positive(F0),
+        F0_ok,
         positive(t0),
         unit(tol),
         unit(entry_fraction),
@@ -235,6 +311,7 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin):
         non_negative(mat.alpha_n, mat.mu, mat.k_s),
         finite(*layout),
         ~(overlap > OVERLAP_TOL * R_max),
+        True if t_end is None else t0 < t_end,
     ]
     return ~jnp.stack([jnp.asarray(x, bool) for x in ok])
 
@@ -263,7 +340,7 @@ def _solve(
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
     flat, y0 = FlatModel.build(model)
     if check_inputs:
-        flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin)
+        flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1])
         y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
     solver, term = _make_solver(solver_name)
     controller = _make_controller(
@@ -352,6 +429,7 @@ def _solution(sol, ys, flat, model, *, ts, F0, t0):
         max_overlap=max_overlap,
         max_impact_speed=max_speed,
         result=sol.result,
+        max_strain=max_overlap / jnp.min(model.scene.radii, initial=jnp.inf),
     )
     return Solution(
         ts=ts,
@@ -409,6 +487,16 @@ def _require_count(name, value, minimum=1):
     return int(value)
 
 
+def _check_max_output_bytes(value) -> float:
+    """ValueError unless `value` is a positive number of bytes (inf allowed)."""
+    v = _scalar("max_output_bytes", value)
+    if v is None or not v > 0:
+        raise ValueError(
+            f"max_output_bytes must be a positive number [bytes], got {value!r}"
+        )
+    return v
+
+
 def _check_run_args(
     *,
     F0,
@@ -422,12 +510,17 @@ def _check_run_args(
     max_steps,
     lanes=None,
     f_ps=None,
+    moving=False,
+    channels=None,
+    max_output_bytes=MAX_OUTPUT_BYTES,
+    copies=1,
 ) -> int:
     """The argument checks shared by `simulate`, `run_lanes` and `sweep`.
 
     Each bad value is a ValueError naming the argument and the value: F0 a
     finite positive scalar [N] (with `lanes`: `F0s`, a 1-D array of that
-    many; `F0=None` skips it), t0 > 0 [s], t_end > t0 [s], fs > 0 [Hz] with
+    many; `F0=None` skips it; zero allowed where `moving`, the scene moving
+    at t = 0, is True or None, i.e. unknown), t0 > 0 [s], t_end > t0 [s], fs > 0 [Hz] with
     at least 2 samples, tol and entry_fraction in (0, 1), dtmin > 0 [s],
     max_steps an integer > 0, solver one of `SOLVERS`. Values that are traced
     (JAX tracers) are left to the run-time checks of `_solve`, except t_end and
@@ -452,13 +545,26 @@ def _check_run_args(
     `SamplingWarning`, not an error: the run itself is right, and a coarse
     grid is legitimate when only the ledger or the statistics are wanted.
 
+    Output size (`channels`: float64 series per sample, `_output_channels`;
+    `copies`: runs whose series are in memory at once): `(t_end fs + 1)
+    channels 8 copies` bytes above `max_output_bytes` is a ValueError naming
+    fs, t_end and the size, before anything is compiled.
+
     Returns:
         The number of samples, `round(t_end fs) + 1`.
     """
     if not isinstance(solver, str) or solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if F0 is not None and lanes is None:
-        _require_finite_positive("F0", F0)
+        if moving is not False and _scalar("F0", F0) == 0.0:
+            pass  # no shock: the scene's own motion drives it (a bare collision)
+        elif moving is False and _scalar("F0", F0) == 0.0:
+            raise ValueError(
+                f"F0 must be finite and positive, got {F0!r} (F0 = 0 needs a scene "
+                "that moves at t = 0: custom_scene(..., velocities=...))"
+            )
+        else:
+            _require_finite_positive("F0", F0)
     elif F0 is not None:
         try:
             f = np.asarray(F0, dtype=float)
@@ -481,7 +587,19 @@ def _check_run_args(
     _require_count("max_steps", max_steps)
     if t0_c is not None and t_end_c <= t0_c:
         raise ValueError(f"t_end = {t_end} s must exceed the shock duration t0 = {t0} s")
-    n = int(round(t_end_c * fs_c)) + 1
+    samples = t_end_c * fs_c  # checked in floating point first: it may overflow an int
+    if channels is not None:
+        limit = _check_max_output_bytes(max_output_bytes)
+        size = (samples + 1) * channels * 8.0 * copies
+        if not size <= limit:
+            held = f" x {copies} lanes held at once" if copies > 1 else ""
+            raise ValueError(
+                f"fs = {fs} Hz over t_end = {t_end} s gives {samples + 1:.4g} samples x "
+                f"{channels} channels x 8 bytes{held} = {size / 1e9:.4g} GB of output, "
+                f"above max_output_bytes = {limit / 1e9:.4g} GB: lower fs or t_end, "
+                "or raise max_output_bytes (pidjax run/sweep --max-output-bytes)"
+            )
+    n = int(round(samples)) + 1
     if n < 2:
         raise ValueError(f"fs = {fs} Hz gives fewer than 2 samples over t_end = {t_end} s")
     if f_ps is not None and fs_c < SAMPLES_PER_PS_PERIOD * f_ps:
@@ -512,13 +630,16 @@ def simulate(
     throw: bool = True,
     allow_float32: bool = False,
     differentiable: str | None = None,
+    max_output_bytes: float = MAX_OUTPUT_BYTES,
 ) -> Solution:
     """Integrate the PS + PID response to the half-sine shock (Eq. 1-2).
 
     Args:
         scene: from `paper_scene` or `custom_scene`.
         F0: shock amplitude [N], a scalar (may be a JAX scalar: vmap and grad
-            over it).
+            over it). Zero (no shock) is allowed for a scene whose granules
+            move at t = 0 (a bare collision, a drop test); the error scales
+            then come from that motion (`Model*.velocity_scale`).
         t_end: horizon [s].
         t0: shock duration [s], a scalar.
         fs: sampling rate of the returned series [Hz]; samples at 0, 1/fs, ...
@@ -556,6 +677,10 @@ def simulate(
             or "forward" / "reverse": solve with `pidjax.simulate_ad` in that
             AD mode (derivatives checked against finite differences; see
             `pidjax._gradients`).
+        max_output_bytes: ceiling on the estimated output, `(t_end fs + 1)
+            x channels x 8` bytes (channels: the state, the time and the
+            ledger per sample) [bytes]; default `MAX_OUTPUT_BYTES`, 2 GiB. A
+            larger grid is a ValueError naming fs, t_end and the size.
 
     Returns:
         A `Solution` sampled at `fs` on [0, t_end].
@@ -565,7 +690,7 @@ def simulate(
             non-finite or non-positive F0, t0, t_end, fs, dtmin; tol or
             entry_fraction outside (0, 1); max_steps not a positive integer;
             t_end <= t0; unknown solver; float32 without allow_float32; fewer
-            than 2 samples).
+            than 2 samples; an output grid above max_output_bytes).
         TypeError: `scene` is not a scene.
         RuntimeError: the solve failed and `throw=True`.
         equinox's runtime error (raised when the compiled run starts, also
@@ -578,6 +703,8 @@ def simulate(
     Warns:
         SamplingWarning: fs below 40 samples per PS period: the series are too
             coarse for the measures (the run itself is unaffected).
+        ContactStrainWarning: a contact's overlap exceeded 1 % of the radius
+            (`HERTZ_STRAIN_LIMIT`), beyond the range of Hertz theory.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -597,7 +724,8 @@ def simulate(
     n = _check_run_args(
         F0=F0, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
         entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
-        f_ps=_ps_frequency(scene),
+        f_ps=_ps_frequency(scene), moving=_moves_at_start(scene),
+        channels=_output_channels(scene), max_output_bytes=max_output_bytes,
     )  # fmt: skip
     if differentiable is not None:
         from ._gradients import _simulate_differentiable
@@ -622,6 +750,7 @@ def simulate(
     )
     if throw:
         _raise_if_failed(sol, f" (max_steps={max_steps}); the Solution would be truncated")
+    _warn_if_strained(sol.stats.max_strain)
     return sol
 
 

@@ -58,6 +58,13 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
         - `tb_ps`, `tb_sys`: time-bandwidth products [-].
         - `E_in`: input energy [J].
         - `steps`, `rejected_steps`, `impacts`: solver statistics.
+        - `max_strain`: the largest contact strain, overlap / radius [-]
+          (`SolverStats.max_strain`; Hertz theory holds below 1 %). Not in
+          `METRIC_KEYS`, which lists the measures.
+
+        `r_pid` and `r_ps` are shares of all the energy the run had, `E_in +
+        E(0)`: of the input work for a scene at rest (the paper's), of the
+        initial kinetic energy too for a scene given initial velocities.
 
     Example:
         >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -72,6 +79,7 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
     ts = sol.ts
     fs = 1.0 / (ts[1] - ts[0])
     E_in = led.E_in[-1]
+    budget = E_in + led.E_0  # E_in from rest; a moving start brings its own energy
     E_sys = led.E_PS + led.E_PID
     if envelope == "energy":
         bw_ps = rms_bandwidth(
@@ -89,8 +97,8 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
     tau_sys = decay_time(E_sys + ripple, ts)
     return {
         "energy_residual": balance_residual(led),
-        "r_pid": 100.0 * led.W_PID[-1] / E_in,
-        "r_ps": 100.0 * led.W_PS[-1] / E_in,
+        "r_pid": 100.0 * led.W_PID[-1] / budget,
+        "r_ps": 100.0 * led.W_PS[-1] / budget,
         "bandwidth_ps": bw_ps,
         "bandwidth_sys": bw_sys,
         "decay_time_ps": tau_ps,
@@ -101,4 +109,5 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
         "steps": sol.stats.steps,
         "rejected_steps": sol.stats.rejected_steps,
         "impacts": sol.stats.impacts,
+        "max_strain": sol.stats.max_strain,
     }

@@ -122,6 +122,7 @@ class _Problem:
     def __init__(self, scene_kind, *, objective, params, F0, sigma, bounds, fixed, run_kw):
         self.n, self.config = _scene_kind(scene_kind)
         self.params = _check_params(self.n, params)
+        paper_scene(self.n, self.config)  # an unknown config is named as such
         if isinstance(objective, str):
             if objective not in METRIC_KEYS:
                 raise ValueError(
@@ -189,8 +190,38 @@ class _Problem:
             except ValueError as e:
                 raise ValueError(
                     f"bounds: the design {kw} (a box corner widened by {_CLIP} sigma) "
-                    f"is not a valid scene: {e}"
+                    f"is not a valid scene: {e}{self._valid_box_hint()}"
                 ) from None
+
+    def _valid_box_hint(self) -> str:
+        """A suggestion: the box shrunk about its geometric centre until every
+        corner widened by the clip range is a valid scene ("" if none found)."""
+        lo0, hi0 = np.log(self.bounds[:, 0]), np.log(self.bounds[:, 1])
+        mid, half = (lo0 + hi0) / 2, (hi0 - lo0) / 2
+
+        def valid(f):
+            w = half * f + _CLIP * self.sigma
+            for corner in (
+                np.array(np.meshgrid(*zip(mid - w, mid + w)))
+                .reshape(len(self.params), -1)
+                .T
+            ):
+                kw = dict(self.fixed)
+                kw.update(dict(zip(self.params, np.exp(corner).tolist())))
+                try:
+                    paper_scene(self.n, self.config, **kw)
+                except ValueError:
+                    return False
+            return True
+
+        if not valid(0.0):
+            return f" (no box is valid at sigma = {self.sigma}: use a smaller sigma)"
+        a, b = 0.0, 1.0
+        for _ in range(30):
+            a, b = ((a + b) / 2, b) if valid((a + b) / 2) else (a, (a + b) / 2)
+        box = np.exp(np.stack([mid - half * a, mid + half * a], axis=1))
+        text = ",".join(f"{x:.4g}" for x in box.ravel())
+        return f"; a box that is valid at sigma = {self.sigma}: bounds {text} [m]"
 
     def clip_range(self):
         return (

@@ -334,6 +334,15 @@ def custom_scene(
     m_ps = _as_f(M) - jnp.sum(masses)
     ks, cs, ms = _concrete(K), _concrete(C), _concrete(m_ps)
     if ks is not None and cs is not None and ms is not None and cs**2 >= 4 * ks * ms:
+        if (
+            cs**2 < 4 * ks * M_c
+        ):  # the PS alone would be underdamped: the mass left is the cause
+            raise ValueError(
+                f"masses: total granule mass {float(total)} kg leaves the PS a mass "
+                f"M - sum(masses) = {float(ms):.4g} kg, below C^2 / (4 K) = "
+                f"{float(cs**2 / (4 * ks)):.4g} kg, the least that keeps it underdamped "
+                f"(C = {C} N s/m, K = {K} N/m)"
+            )
         raise ValueError(
             f"C = {C} N s/m makes the PS critically or over-damped "
             f"(C^2 >= 4 K m_ps); pidjax models an underdamped PS"
@@ -418,6 +427,17 @@ def _stack_layout(R, d0, dv, rows):
     return positions, jnp.stack([d1, d2])
 
 
+def _check_stack_clearance(d0, R, n_granules) -> None:
+    """ValueError if the stack's upper granules cannot rest in the groove of
+    the two below: their centres `2 R + d0` apart must be within `4 R`."""
+    d = _concrete(d0)
+    if d is not None and d > 2 * R:
+        raise ValueError(
+            f"d0 = {float(d)} m is too wide for the {n_granules}-granule stack: the "
+            f"upper granules rest on two below them only for d0 <= 2 R = {2 * R} m"
+        )
+
+
 def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs) -> Scene:
     """One of the paper's PS + PID scenes (Sect. 2, Tables 1-4, SPEC_NOTES §2).
 
@@ -472,6 +492,11 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             # Table 3: d1 = 4R + d0; the free length along x is exactly d0.
             positions = jnp.stack([gaps[0] + R, gaps[0] + 3 * R + gaps[1]])
             length = 4 * R + gaps[0] + gaps[1] + gaps[2]
+        if _concrete(d0) is None:
+            # A traced d0 = 0 (refused above when concrete) would touch both
+            # walls with no overlap, which the run-time layout check allows:
+            # a NaN container makes `simulate`'s check name it instead.
+            length = jnp.where(d0 == 0, jnp.nan, length)
         return custom_scene(positions, R, m, length, **kwargs)
     if n_granules in _TABLE4:
         if config != 1:
@@ -484,6 +509,9 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
         for name, value in (("d0", d0), ("dv", dv)):
             _check_scalar(name, value)
             _check_finite_positive(name, value)
+        _check_stack_clearance(d0, R, n_granules)
         positions, size = _stack_layout(R, _as_f(d0), _as_f(dv), rows)
+        if _concrete(d0) is None or _concrete(dv) is None:  # as for 1 and 2 granules
+            size = jnp.where((_as_f(d0) == 0) | (_as_f(dv) == 0), jnp.nan, size)
         return custom_scene(positions, R, m, size, **kwargs)
     raise ValueError(f"n_granules must be one of 0, 1, 2, 3, 5, 8; got {n_granules!r}")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 import warnings
 from pathlib import Path
@@ -29,8 +28,18 @@ import jax
 import jax.tree_util as jtu
 import numpy as np
 
-from ._batch import LANE_KEYS, ensemble_F0, run_lanes, stack_scenes
-from ._integrate import SamplingWarning, _check_run_args, _ps_frequency, _require_count
+from . import _atomic
+from ._batch import LANE_KEYS, _lanes_held, ensemble_F0, run_lanes, stack_scenes
+from ._integrate import (
+    MAX_OUTPUT_BYTES,
+    ContactStrainWarning,
+    SamplingWarning,
+    _check_run_args,
+    _output_channels,
+    _ps_frequency,
+    _require_count,
+    _warn_if_strained,
+)
 from ._metrics import METRIC_KEYS
 from ._scene import Scene1D, Scene2D
 
@@ -56,13 +65,41 @@ def _manifest(entries, F0, members, run_kw) -> dict:
     return body
 
 
+class ChunkWarning(UserWarning):
+    """A chunk on disk failed its content check and is computed again."""
+
+
+def _checksum(values) -> str:
+    """sha256 of an array's dtype, shape and bytes (a chunk variable's content)."""
+    a = np.ascontiguousarray(values)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _with_checksums(ds):
+    """`ds` with the attribute `sha256_<name>` for each variable and the lanes."""
+    for name in [*ds.data_vars, "lane"]:
+        ds.attrs[f"sha256_{name}"] = _checksum(ds[name].values)
+    return ds
+
+
 def _atomic_write_dataset(ds, path: Path) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    ds.to_netcdf(tmp, engine="h5netcdf")
-    os.replace(tmp, path)
+    """netCDF to memory, then an atomic plain write (`pidjax._atomic`): a full
+    disk is an `OSError` naming the file, with no temporary left (HDF5's own
+    file writer crashed the interpreter after "No space left on device")."""
+    _atomic.write_bytes(path, bytes(ds.to_netcdf(engine="h5netcdf")))
+
+
+def _remove_stale_temporaries(out_dir: Path) -> list:
+    """Delete `*.tmp<pid>` files whose writers no longer run (a killed write)."""
+    return _atomic.remove_stale(out_dir) + _atomic.remove_stale(out_dir / "chunks")
 
 
 def _read_chunk(path: Path, lanes: np.ndarray):
+    """The chunk at `path` if it is readable, holds `lanes` and its content
+    matches the checksums written with it; else None (and a `ChunkWarning`
+    when its content was altered), so that it is computed again."""
     import xarray as xr
 
     try:
@@ -72,7 +109,32 @@ def _read_chunk(path: Path, lanes: np.ndarray):
         return None
     if not np.array_equal(ds["lane"].values, lanes):
         return None
+    for name in [*ds.data_vars, "lane"]:
+        stored = ds.attrs.get(f"sha256_{name}")
+        if stored != _checksum(ds[name].values):
+            why = "has no checksum" if stored is None else "does not match its checksum"
+            warnings.warn(
+                f"sweep: {path}: variable {name!r} {why} (the file was altered or "
+                "written by another program); computing the chunk again",
+                ChunkWarning,
+                stacklevel=3,
+            )
+            return None
     return ds
+
+
+def _read_manifest(path: Path) -> dict:
+    """The study recorded in `path`; ValueError naming the file if it is not one."""
+    try:
+        body = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(
+            f"out: {path} is not a readable sweep manifest ({exc}); "
+            "use a new directory, or delete this one to start the study afresh"
+        ) from exc
+    if not isinstance(body, dict):
+        raise ValueError(f"out: {path} is not a sweep manifest (a JSON object)")
+    return body
 
 
 def _wait_for_chunk(path: Path, lanes: np.ndarray, timeout: float = 7 * 24 * 3600.0):
@@ -85,6 +147,24 @@ def _wait_for_chunk(path: Path, lanes: np.ndarray, timeout: float = 7 * 24 * 360
                 return ds
         time.sleep(1.0)
     raise TimeoutError(f"chunk {path} did not appear within {timeout} s")
+
+
+def _check_distinct(entries, F0) -> None:
+    """ValueError if two scenes share their coordinates or F0 repeats a value:
+    the dataset would hold duplicate coordinates (ambiguous `.sel`)."""
+    values, counts = np.unique(F0, return_counts=True)
+    if np.any(counts > 1):
+        raise ValueError(f"F0 holds repeated values {values[counts > 1].tolist()}: {F0}")
+    seen = {}
+    for i, (coords, _) in enumerate(entries):
+        if not coords:
+            continue  # labelled by its index
+        key = json.dumps(coords, sort_keys=True, default=str)
+        if key in seen:
+            raise ValueError(
+                f"scenes: scenes {seen[key]} and {i} have the same coordinates {coords}"
+            )
+        seen[key] = i
 
 
 def sweep(
@@ -162,6 +242,7 @@ def sweep(
                 f"scenes[{i}] must be a Scene1D / Scene2D or a (coords dict, scene) "
                 f"pair, got {entry!r:.200}"
             )
+    _check_distinct(entries, [])
     for i, (coords, _) in enumerate(entries):
         coords.setdefault("label", f"scene {i}")
     try:
@@ -174,6 +255,7 @@ def sweep(
         raise ValueError(f"ensemble must be an integer >= 1, got {ensemble!r}")
     if ensemble < 1:
         raise ValueError(f"ensemble must be >= 1, got {ensemble}")
+    _check_distinct(entries, F0)
     try:
         scale_c = float(scale)
     except (TypeError, ValueError) as exc:
@@ -182,13 +264,21 @@ def sweep(
         raise ValueError(f"scale must be finite and >= 0, got {scale!r}")
     if chunk_size is not None:
         _require_count("chunk_size", chunk_size)
-    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {"mode", "n_devices", "envelope"}
+    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {
+        "mode", "n_devices", "envelope", "max_output_bytes"
+    }  # fmt: skip
     if unknown:
         raise TypeError(f"sweep got unexpected keyword arguments {sorted(unknown)}")
     checked = {**_RUN_DEFAULTS, **{k: v for k, v in run_kw.items() if k in _RUN_DEFAULTS}}
     _check_run_args(
         F0=None, t_end=t_end, fs=fs, tol=tol, **checked,
         f_ps=max(_ps_frequency(s) or 0.0 for _, s in entries) or None,
+        channels=_output_channels(entries[0][1]),
+        max_output_bytes=run_kw.get("max_output_bytes", MAX_OUTPUT_BYTES),
+        copies=_lanes_held(
+            run_kw.get("mode", "map"), chunk_size or 4 * jax.local_device_count(),
+            None, run_kw.get("n_devices"),
+        ),
     )  # fmt: skip
     stacked_all = stack_scenes([s for _, s in entries])  # validates one kind
     n_s, n_f, n_m = len(entries), F0.size, ensemble
@@ -203,19 +293,25 @@ def sweep(
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
         (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
-        manifest = _manifest(entries, F0, n_m, {**run, "scale": scale, "seed": seed})
+        recorded = {k: v for k, v in run.items() if k != "max_output_bytes"}
+        manifest = _manifest(entries, F0, n_m, {**recorded, "scale": scale, "seed": seed})
         mpath = out_dir / "manifest.json"
+        if jax.process_count() == 1:  # another host's writers cannot be seen
+            for tmp in _remove_stale_temporaries(out_dir):
+                warnings.warn(
+                    f"sweep: removed {tmp}, left by an interrupted write",
+                    ChunkWarning,
+                    stacklevel=2,
+                )
         if mpath.exists():
-            old = json.loads(mpath.read_text())
+            old = _read_manifest(mpath)
             if old != json.loads(json.dumps(manifest)):
                 raise ValueError(
                     f"out: {out_dir} holds a different sweep (manifest.json differs); "
                     "use a new directory"
                 )
         else:
-            tmp = mpath.with_name("manifest.json.tmp")
-            tmp.write_text(json.dumps(manifest, indent=1))
-            os.replace(tmp, mpath)
+            _atomic.write_text(mpath, json.dumps(manifest, indent=1))
 
     chunks = [
         np.arange(a, min(a + chunk_size, n_lanes)) for a in range(0, n_lanes, chunk_size)
@@ -241,14 +337,15 @@ def sweep(
                 continue  # another process's chunk
         if ds_c is None:
             sub = jtu.tree_map(lambda x, idx=i_s[lanes]: x[idx], stacked_all)
-            with warnings.catch_warnings():  # said once, on entry
+            with warnings.catch_warnings():  # said once, on entry / at the end
                 warnings.simplefilter("ignore", SamplingWarning)
+                warnings.simplefilter("ignore", ContactStrainWarning)
                 res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
             ds_c = xr.Dataset(
                 {k: ("lane", v) for k, v in res.items()}, coords={"lane": lanes}
             )
             if path is not None:
-                _atomic_write_dataset(ds_c, path)
+                _atomic_write_dataset(_with_checksums(ds_c), path)
         results.append(ds_c)
         if bar is not None:
             bar.set_description(f"chunks {ci + 1}/{len(chunks)}")
@@ -309,4 +406,5 @@ def sweep(
                 ds[name].attrs["units"] = unit
     if out_dir is not None:
         _atomic_write_dataset(ds, out_dir / "sweep.nc")
+    _warn_if_strained(np.where(ok, ds["max_strain"].values, 0.0))
     return ds

@@ -1,15 +1,20 @@
 """Command line: `pidjax run` (one paper scene) and `pidjax sweep` (a study).
 
-Exit codes: 0 success; 2 bad input (one line on stderr naming the argument);
-3 a failed run (a solve that stopped early, failed sweep lanes).
+Exit codes: 0 success; 2 bad input (one line on stderr naming the argument),
+every output path and option checked before anything runs; 3 a failed run
+(a solve that stopped early, failed sweep lanes, an output that could not be
+written).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -24,11 +29,22 @@ EXIT_CODES = """exit codes:
   0  success
   2  bad input: one line on stderr naming the argument and the value
   3  a failed run: a solve that stopped early (step limit, smallest step) or
-     failed sweep lanes; the results are still printed, with ok = false"""
+     failed sweep lanes; the results are still printed, with ok = false; or
+     an output that could not be written (a full disk), said in one line"""
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: `pidjax run: error: ...` and exit code 2."""
+    """argparse with one-line errors: `pidjax run: error: ...` and exit code 2.
+
+    Arguments that start with a minus and a digit (`-1e-3`, `-1e-3,2e-3`,
+    `-.5`) or are `-inf` / `-nan` are values, not options, so that a negative
+    number reaches the option's own validation (argparse's default reads
+    only `-1` and `-0.5` forms as numbers).
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\.?\d|inf\b|nan\b)", re.I)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -132,6 +148,10 @@ def _add_run_options(p, *, many: bool) -> None:
         help="PS envelope of the bandwidth (Eq. 7)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument(
+        "--max-output-bytes", type=float, default=None, metavar="BYTES",
+        help="refuse runs whose sampled output would exceed this (default: 2 GiB)",
+    )  # fmt: skip
 
 
 def _run_parser(sub):
@@ -185,6 +205,7 @@ def _cmd_run(args) -> int:
             tol=args.tol,
             solver=args.solver,
             throw=False,
+            **_max_output(args),
         )
         m = {k: float(v) for k, v in pidjax.metrics(sol, envelope=args.envelope).items()}
     wall = time.perf_counter() - t
@@ -223,7 +244,7 @@ def _cmd_run(args) -> int:
             )  # fmt: skip
         out["animation"] = args.animate
     if args.json:
-        print(json.dumps(out))
+        print(_json_dumps(out))
     else:
         units = {
             "bandwidth_ps": "rad/s", "bandwidth_sys": "rad/s", "decay_time_ps": "s",
@@ -243,12 +264,161 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _items(text: str, convert, kind: str) -> list:
+    """A comma list of `kind`; an empty list or item is an error, not skipped."""
+    items = text.split(",")
+    if any(not x.strip() for x in items):
+        raise argparse.ArgumentTypeError(f"empty item in {text!r} (a comma list of {kind})")
+    try:
+        return [convert(x) for x in items]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid {kind} in {text!r}") from None
+
+
 def _floats(text: str) -> list[float]:
-    return [float(x) for x in text.split(",") if x.strip()]
+    return _items(text, float, "numbers")
 
 
 def _ints(text: str) -> list[int]:
-    return [int(x) for x in text.split(",") if x.strip()]
+    return _items(text, int, "integers")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
+def _finite_or_null(x):
+    """`x` with every non-finite float (NaN, inf) replaced by None (JSON null)."""
+    if isinstance(x, dict):
+        return {k: _finite_or_null(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite_or_null(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _json_dumps(obj) -> str:
+    """One JSON object for stdout: NaN and inf as null, so it is valid JSON."""
+    return json.dumps(_finite_or_null(obj), allow_nan=False)
+
+
+# --------------------------------------------------------------------------
+# Checks of outputs and options, made before any simulation
+
+
+def _writable_dir(option: str, directory: Path) -> None:
+    """ValueError naming `option` unless a file can be created in `directory`."""
+    try:
+        fd, probe = tempfile.mkstemp(dir=directory, prefix=".pidjax-probe-")
+    except OSError as exc:
+        raise ValueError(
+            f"{option}: cannot write to {str(directory)!r}: {exc.strerror}"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _check_file_output(option: str, path, suffixes=None) -> None:
+    """ValueError naming `option` unless `path` can be written as a file."""
+    if path is None:
+        return
+    if not str(path).strip():
+        raise ValueError(f"{option} must be a file path, got {path!r}")
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower().lstrip(".") not in suffixes:
+        raise ValueError(
+            f"{option} must end in one of {', '.join('.' + x for x in sorted(suffixes))}, "
+            f"got {path!r}"
+        )
+    if p.is_dir():
+        raise ValueError(f"{option}: {path!r} is a directory, not a file path")
+    parent = p.parent
+    if not parent.is_dir():
+        raise ValueError(
+            f"{option}: the directory {str(parent)!r} of {path!r} does not exist"
+        )
+    _writable_dir(option, parent)
+
+
+def _check_dir_output(option: str, path) -> None:
+    """ValueError naming `option` unless `path` is (or can be made) a writable
+    directory; it is created here."""
+    if not str(path).strip():
+        raise ValueError(f"{option} must be a directory path, got {path!r}")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option}: {path!r} exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(
+            f"{option}: cannot create the directory {path!r}: {exc.strerror}"
+        ) from None
+    _writable_dir(option, p)
+
+
+def _figure_formats() -> set:
+    from matplotlib.figure import Figure
+
+    return set(Figure().canvas.get_supported_filetypes())
+
+
+def _check_positive(option: str, value) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{option} must be a finite positive number, got {value}")
+
+
+def _check_distinct(option: str, values) -> None:
+    if values is not None and len(set(values)) != len(values):
+        repeated = sorted({v for v in values if values.count(v) > 1})
+        raise ValueError(f"{option} holds repeated values {repeated}: {values}")
+
+
+def _max_output(args) -> dict:
+    """`max_output_bytes=` where `--max-output-bytes` was given."""
+    return (
+        {} if args.max_output_bytes is None else {"max_output_bytes": args.max_output_bytes}
+    )
+
+
+def _preflight(args) -> None:
+    """Every output path and option of the command checked before anything
+    runs: a bad one is a ValueError naming the option (exit 2)."""
+    cmd = args.command
+    if cmd in ("run", "sweep"):
+        _check_positive("--max-output-bytes", args.max_output_bytes)
+    if cmd == "run":
+        _check_file_output("--plot", args.plot, _figure_formats())
+        _check_file_output("--animate", args.animate, {"gif", "html"})
+        if args.frames < 1:
+            raise ValueError(f"--frames must be at least 1, got {args.frames}")
+        _check_positive("--fps", args.fps)
+        span = args.animate_span
+        if span is not None and (
+            len(span) != 2 or not all(map(math.isfinite, span)) or span[0] >= span[1]
+        ):
+            raise ValueError(
+                f"--animate-span takes START,STOP [s], START < STOP, got {span}"
+            )
+    elif cmd == "sweep":
+        for option, values in (
+            ("--configs", args.configs), ("--F0", args.F0), ("--d0", args.d0),
+            ("--dv", args.dv),
+        ):  # fmt: skip
+            _check_distinct(option, values)
+        _check_dir_output("--out", args.out)
+    elif cmd == "optimize":
+        if not (math.isfinite(args.lr) and args.lr > 0):
+            raise ValueError(f"--lr must be a finite positive learning rate, got {args.lr}")
+        _check_file_output("--out", args.out)
+        _check_file_output("--plot", args.plot, _figure_formats())
 
 
 def _sweep_parser(sub):
@@ -270,7 +440,7 @@ def _sweep_parser(sub):
         help="map: one loop per device; vmap: lanes batched in one solve",
     )  # fmt: skip
     p.add_argument(
-        "--cpu-devices", type=int, default=None,
+        "--cpu-devices", type=_positive_int, default=None,
         help="split the CPU into this many JAX devices (one loop per core)",
     )  # fmt: skip
     p.add_argument(
@@ -335,10 +505,11 @@ def _cmd_sweep(args) -> int:
         envelope=args.envelope,
         mode=args.mode,
         progress=_progress_wanted(),
+        **_max_output(args),
     )
     if ds is None:  # not process 0 of a multi-host sweep: its chunks are on disk
         if args.json:
-            print(json.dumps({"out": str(args.out), "process": jax.process_index()}))
+            print(_json_dumps({"out": str(args.out), "process": jax.process_index()}))
         else:
             print(f"process {jax.process_index()}: chunks written to {args.out}")
         return 0
@@ -351,7 +522,7 @@ def _cmd_sweep(args) -> int:
         "max_energy_residual": float(np.nanmax(ds["energy_residual"].values)),
     }
     if args.json:
-        print(json.dumps(summary))
+        print(_json_dumps(summary))
     else:
         table = ds["bandwidth_ps_mean"].to_pandas() if hasattr(ds, "to_pandas") else None
         for k, v in summary.items():
@@ -474,7 +645,7 @@ def _cmd_optimize(args) -> int:
         design_history(hist, path=args.plot)
         out["plot"] = args.plot
     if args.json:
-        print(json.dumps(out))
+        print(_json_dumps(out))
     else:
         for k, v in out.items():
             print(f"{k:>16s} = {v}")
@@ -508,11 +679,15 @@ def main(argv=None) -> int:
         flags = os.environ.get("XLA_FLAGS", "")
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n_cpu}"
     try:
+        _preflight(args)
         return args.func(args)
     except ValueError as e:
         print(f"pidjax: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except RuntimeError as e:
+        print(f"pidjax: the run failed: {' '.join(str(e).split())}", file=sys.stderr)
+        return 3
+    except OSError as e:  # an output that could not be written (a full disk)
         print(f"pidjax: the run failed: {' '.join(str(e).split())}", file=sys.stderr)
         return 3
 

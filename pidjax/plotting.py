@@ -23,7 +23,22 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
+from . import _atomic  # noqa: E402
 from ._analysis import wavelet_spectrum  # noqa: E402
+
+
+def _savefig(fig, path, **kw) -> None:
+    """`fig.savefig(path)` atomically (`pidjax._atomic`): an interrupted write
+    leaves no truncated file under `path`. File objects are written directly."""
+    if not isinstance(path, str | os.PathLike):
+        fig.savefig(path, **kw)
+        return
+    fmt = os.path.splitext(os.fspath(path))[1][1:].lower()
+    if not fmt:  # matplotlib's rule: the default format, its suffix appended
+        fmt = matplotlib.rcParams["savefig.format"]
+        path = f"{os.fspath(path)}.{fmt}"
+    with _atomic.replacing(path) as tmp:
+        fig.savefig(tmp, format=fmt, **kw)
 
 
 def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
@@ -85,7 +100,7 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
     if title:
         fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=110)
+        _savefig(fig, path, dpi=110)
         plt.close(fig)
     return fig
 
@@ -139,7 +154,7 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
     if title:
         fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=110)
+        _savefig(fig, path, dpi=110)
         plt.close(fig)
     return fig
 
@@ -266,13 +281,11 @@ class GranuleAnimation:
             raise ValueError(f"path must end in .gif or .html, got {str(path)!r}")
         data = self.gif_bytes(progress)
         if suffix == ".gif":
-            with open(path, "wb") as f:
-                f.write(data)
+            _atomic.write_bytes(path, data)
         else:
-            with open(path, "w") as f:
-                f.write(
-                    f"<!DOCTYPE html>\n<html><body>{self._img_tag(data)}</body></html>\n"
-                )
+            _atomic.write_text(
+                path, f"<!DOCTYPE html>\n<html><body>{self._img_tag(data)}</body></html>\n"
+            )
 
     def _repr_html_(self) -> str:
         return self._img_tag(self.gif_bytes())
@@ -466,5 +479,5 @@ def design_history(history, *, path=None, title=None):
     ax.set_xlabel("optimizer step")
     fig.suptitle(title or f"optimize {history.objective} over {', '.join(history.params)}")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        _savefig(fig, path, dpi=110)
     return fig
