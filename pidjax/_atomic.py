@@ -24,7 +24,7 @@ def _writer_alive(pid: int) -> bool:
         return True
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):  # no such process (id out of range)
         return False
     except PermissionError:
         return True  # someone else's live process

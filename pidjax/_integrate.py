@@ -594,10 +594,10 @@ def _check_run_args(
         if not size <= limit:
             held = f" x {copies} lanes held at once" if copies > 1 else ""
             raise ValueError(
-                f"fs = {fs} Hz over t_end = {t_end} s gives {samples + 1:.4g} samples x "
-                f"{channels} channels x 8 bytes{held} = {size / 1e9:.4g} GB of output, "
-                f"above max_output_bytes = {limit / 1e9:.4g} GB: lower fs or t_end, "
-                "or raise max_output_bytes (pidjax run/sweep --max-output-bytes)"
+                f"fs = {fs_c:g} Hz over t_end = {t_end_c:g} s gives {samples + 1:.4g} "
+                f"samples x {channels} channels x 8 bytes{held} = {size / 1e9:.4g} GB of "
+                f"output, above max_output_bytes = {limit / 1e9:.4g} GB: lower fs or "
+                "t_end, or raise max_output_bytes (pidjax run/sweep --max-output-bytes)"
             )
     n = int(round(samples)) + 1
     if n < 2:

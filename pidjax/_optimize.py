@@ -41,7 +41,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 import time
 from pathlib import Path
 
@@ -50,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _atomic
 from ._batch import run_lanes
 from ._metrics import METRIC_KEYS
 from ._scene import _TABLE3, _TABLE4, paper_scene
@@ -219,6 +219,7 @@ class _Problem:
         a, b = 0.0, 1.0
         for _ in range(30):
             a, b = ((a + b) / 2, b) if valid((a + b) / 2) else (a, (a + b) / 2)
+        a *= 0.99  # a margin for the rounding of the printed box
         box = np.exp(np.stack([mid - half * a, mid + half * a], axis=1))
         text = ",".join(f"{x:.4g}" for x in box.ravel())
         return f"; a box that is valid at sigma = {self.sigma}: bounds {text} [m]"
@@ -622,12 +623,20 @@ class DesignHistory:
         """Plain Python values (lists, floats; NaN as None), ready for JSON."""
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-    def save(self, path) -> Path:
-        """Write the history as JSON (atomically: temporary file, then rename)."""
+    def save(self, path, *, complete: bool = True, planned: int | None = None) -> Path:
+        """Write the history as JSON (atomically: temporary file, then rename).
+
+        `complete=False` marks a history written while the optimizer runs:
+        the file says `"complete": false` and how many of the `planned`
+        steps it holds, so a run interrupted after it reads as partial.
+        """
         path = Path(path)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1))
-        os.replace(tmp, path)
+        body = self.to_dict()
+        body["complete"] = bool(complete)
+        body["steps_done"] = len(self.value)
+        if planned is not None:
+            body["steps_planned"] = int(planned)
+        _atomic.write_text(path, json.dumps(body, indent=1))
         return path
 
     @classmethod
@@ -948,7 +957,7 @@ def optimize_container(
             selected=pick,
         )
         if out is not None:
-            hist.save(out)
+            hist.save(out, complete=step == steps - 1, planned=steps)
         if bar is not None:
             bar.set_postfix(
                 J=f"{ests[pick]['value']:.4g}",

@@ -332,13 +332,13 @@ def _check_file_output(option: str, path, suffixes=None) -> None:
     if not str(path).strip():
         raise ValueError(f"{option} must be a file path, got {path!r}")
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option}: {path!r} is a directory, not a file path")
     if suffixes is not None and p.suffix.lower().lstrip(".") not in suffixes:
         raise ValueError(
             f"{option} must end in one of {', '.join('.' + x for x in sorted(suffixes))}, "
             f"got {path!r}"
         )
-    if p.is_dir():
-        raise ValueError(f"{option}: {path!r} is a directory, not a file path")
     parent = p.parent
     if not parent.is_dir():
         raise ValueError(

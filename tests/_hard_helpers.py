@@ -571,6 +571,9 @@ def run(scene, *, F0, t_end, throw=True, **kw):
     with warnings.catch_warnings():
         if coarse_ok:
             warnings.simplefilter("ignore", pidjax._integrate.SamplingWarning)
+        # The hard cases go beyond Hertz theory's range on purpose (E = 1e8 Pa,
+        # 1e5 N): they test the integration of the law as given.
+        warnings.simplefilter("ignore", pidjax.ContactStrainWarning)
         sol = pidjax.simulate(scene, F0=F0, t_end=t_end, throw=throw, **kw)
     jax.block_until_ready(sol.z)
     return sol, time.perf_counter() - t

@@ -12,6 +12,13 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -209,7 +216,10 @@ def _wall_shot(dim):
 def test_fast_granule_into_a_wall(dim):
     # Before: dt_min_reached after 3 steps in 1D and 2D (F0 = 100 N set the
     # scales: 3e-3 m/s against a granule at 50 m/s).
-    sol = pidjax.simulate(_wall_shot(dim), F0=100.0, t_end=0.01, fs=20_000.0, throw=False)
+    with pytest.warns(pidjax.ContactStrainWarning):  # 50 m/s: ~7 % strain
+        sol = pidjax.simulate(
+            _wall_shot(dim), F0=100.0, t_end=0.01, fs=20_000.0, throw=False
+        )
     assert bool(sol.ok), result_name(sol.stats.result)
     assert int(sol.stats.impacts) >= 1
     assert float(sol.energy_residual) < 1e-7
@@ -222,3 +232,365 @@ def test_zero_shock_needs_initial_motion():
         pidjax.simulate(pidjax.paper_scene(1, 1), F0=0.0, **LANE_KW)
     with pytest.raises(ValueError, match=r"F0 must be finite and positive"):
         pidjax.simulate(_head_on_pair(), F0=-1.0, **LANE_KW)
+
+
+# --------------------------------------------------------------------------
+# Sample grids too large for memory
+
+
+@pytest.mark.parametrize("kw", [dict(t_end=0.2, fs=1e10), dict(t_end=1e9, fs=2000.0)])
+def test_huge_sample_grid_is_refused_up_front(kw):
+    # Before: fs = 1e10 Hz over 0.2 s was accepted and grew past 10.7 GB
+    # before it was killed. 1 granule in 1D: 7 state channels + time + 6
+    # ledger channels = 14 float64 per sample.
+    size = (kw["t_end"] * kw["fs"] + 1) * 14 * 8 / 1e9
+    msg = rf"fs = {kw['fs']:g} Hz over t_end = {kw['t_end']:g} s .* = {size:.4g} GB"
+    with pytest.raises(ValueError, match=msg.replace("+", r"\+")):
+        pidjax.simulate(pidjax.paper_scene(1, 1), F0=5e3, **kw)
+
+
+def test_output_ceiling_can_be_raised_and_lowered():
+    from pidjax._integrate import _check_run_args
+
+    args = dict(F0=5e3, t0=1e-3, tol=1e-9, solver="lawson5", entry_fraction=0.05,
+                dtmin=1e-14, max_steps=10, channels=14)  # fmt: skip
+    n = _check_run_args(t_end=0.2, fs=1e10, max_output_bytes=1e12, **args)
+    assert n == 2_000_000_001  # 224 GB: allowed once the ceiling is raised
+    with pytest.raises(ValueError, match="above max_output_bytes = 1e-06 GB"):
+        _check_run_args(t_end=0.05, fs=fs_for(0.05), max_output_bytes=1e3, **args)
+    with pytest.raises(ValueError, match="max_output_bytes must be a positive number"):
+        _check_run_args(t_end=0.05, fs=fs_for(0.05), max_output_bytes=0.0, **args)
+    # A vmapped batch holds every lane's series at once.
+    with pytest.raises(ValueError, match=r"x 4 lanes held at once"):
+        pidjax.run_lanes(
+            pidjax.stack_scenes([pidjax.paper_scene(1, 1)] * 4), [5e3] * 4, mode="vmap",
+            t_end=10.0, fs=2000.0, max_output_bytes=4 * 20_001 * 14 * 8 - 1,
+        )  # fmt: skip
+
+
+# --------------------------------------------------------------------------
+# Command line: checks before any simulation, exit codes, JSON
+
+
+def _main(argv, capsys):
+    from pidjax.cli import main
+
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse's own errors
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture
+def no_solve(monkeypatch):
+    """Any attempt to compile or run a simulation fails the test."""
+
+    def refuse(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(pidjax._integrate, "_solve", refuse)
+    monkeypatch.setattr(pidjax._batch, "_runner", refuse)
+    monkeypatch.setattr(pidjax._optimize, "_score_estimates", refuse)
+
+
+def _bad_cli_cases(tmp):
+    afile = tmp / "afile.txt"
+    afile.write_text("x")
+    run = ["run", "--granules", "1", "--t-end", "0.5"]
+    sweep = ["sweep", "--granules", "1", "--t-end", "0.5", "--F0", "100"]
+    opt = ["optimize", "--granules", "1", "--steps", "1"]
+    return [
+        # Outputs (before: tracebacks, exit 1, after the computation).
+        ([*run, "--plot", "/nonexistent/x.png"], "--plot: the directory '/nonexistent'"),
+        ([*run, "--animate", "/nonexistent/x.gif"], "--animate: the directory"),
+        ([*run, "--animate", str(tmp / "a.gif"), "--fps", "0"], "--fps must be"),
+        ([*run, "--plot", str(tmp / "x.docx")], "--plot must end in one of"),
+        ([*run, "--plot", str(tmp)], "is a directory"),
+        ([*run, "--plot", ""], "--plot must be a file path"),
+        (
+            [*run, "--animate-span", "0.5,0.1", "--animate", str(tmp / "a.gif")],
+            "START < STOP",
+        ),
+        ([*sweep, "--out", str(afile)], "--out: .* exists and is not a directory"),
+        ([*sweep, "--out", "/proc/x"], "--out: cannot create the directory '/proc/x'"),
+        ([*sweep, "--out", ""], "--out must be a directory path"),
+        ([*opt, "--out", "/nonexistent/x.json"], "--out: the directory"),
+        # Numbers (before: `expected one argument`, or silently dropped items).
+        ([*run, "--d0", "-1e-3"], "d0 must be positive, got -0.001"),
+        ([*run, "--t0", "-1e-3"], "t0 must be finite and positive"),
+        ([*sweep, "--d0", "-1e-3,2e-3", "--out", str(tmp / "o")], "d0 must be positive"),
+        (
+            [*sweep, "--configs", "1,,2", "--out", str(tmp / "o")],
+            "argument --configs: empty",
+        ),
+        ([*sweep, "--configs", "1,1", "--out", str(tmp / "o")], "--configs holds repeated"),
+        (["sweep", "--F0", "100,100", "--out", str(tmp / "o")], "--F0 holds repeated"),
+        ([*sweep, "--d0", "", "--out", str(tmp / "o")], "argument --d0: empty item"),
+        ([*sweep, "--cpu-devices", "0", "--out", str(tmp / "o")], "--cpu-devices: must be"),
+        ([*opt, "--lr", "nan"], "--lr must be a finite positive"),
+        ([*run, "--t-end", "1e9"], r"t_end = 1e\+09 s .* GB of output"),
+        ([*run, "--fs", "1e12", "--t-end", "0.5"], r"fs = 1e\+12 Hz .* GB of output"),
+        ([*run, "--fs", "2000", "--max-output-bytes", "1e3"], "above max_output_bytes"),
+        # Causes (before: the bounds were blamed for an unknown config).
+        (["optimize", "--granules", "1", "--config", "9"], "config must be one of"),
+    ]
+
+
+def test_bad_cli_input_exits_2_before_any_simulation(tmp_path, capsys, no_solve):
+    for argv, reason in _bad_cli_cases(tmp_path):
+        rc, out, err = _main(argv, capsys)
+        assert rc == 2, (argv, err)
+        assert len(err.strip().splitlines()) == 1, (argv, err)
+        assert re.search(reason, err), (argv, err)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_json_output_has_no_bare_nan(monkeypatch, capsys):
+    # Before: a NaN measure was printed as the bare token NaN (not JSON).
+    def nan_metrics(sol, **kw):
+        m = dict(pidjax._metrics.metrics(sol, **kw))
+        m["tb_ps"] = jnp.nan
+        return m
+
+    monkeypatch.setattr(pidjax, "metrics", nan_metrics)
+    rc, out, _ = _main(["run", "--granules", "0", "--F0", "100", "--t-end", "1", "--json"],
+                       capsys)  # fmt: skip
+
+    def refuse(token):
+        raise ValueError(f"not JSON: {token}")
+
+    body = json.loads(out, parse_constant=refuse)
+    assert rc == 0 and body["tb_ps"] is None
+
+
+def test_unwritable_output_is_exit_3_without_temporaries(tmp_path, capsys, monkeypatch):
+    # A full disk while the figure is written: one line, exit 3, nothing left.
+    from matplotlib.figure import Figure
+
+    def full_disk(self, fname, **kw):
+        Path(fname).write_bytes(b"\x89PNG partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full_disk)
+    png = tmp_path / "x.png"
+    rc, _, err = _main(["run", "--granules", "0", "--F0", "100", "--t-end", "1",
+                        "--plot", str(png)], capsys)  # fmt: skip
+    assert rc == 3, err
+    assert err.strip().splitlines()[-1].startswith("pidjax: the run failed: ")
+    assert "No space left on device" in err and str(png) in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupted_figure_leaves_no_truncated_file(tmp_path, monkeypatch):
+    # Before: a SIGTERM during `run --plot` left a 0-byte PNG. The figure is
+    # now written to a temporary file and renamed, so an interruption (here a
+    # SystemExit half-way through savefig, as a signal handler raises) leaves
+    # the target absent, and the next write removes the orphan temporary.
+    from matplotlib.figure import Figure
+
+    from pidjax.plotting import time_history
+
+    sol = pidjax.simulate(pidjax.paper_scene(0), F0=100.0, t_end=1.0, fs=2000.0)
+    real = Figure.savefig
+
+    def killed(self, fname, **kw):
+        Path(fname).write_bytes(b"")
+        raise SystemExit(143)
+
+    png = tmp_path / "pid.png"
+    monkeypatch.setattr(Figure, "savefig", killed)
+    with pytest.raises(SystemExit):
+        time_history(sol, path=png)
+    assert not png.exists()
+    orphan = tmp_path / "pid.png.tmp4194304999"  # a writer that died
+    orphan.write_bytes(b"")
+    monkeypatch.setattr(Figure, "savefig", real)
+    time_history(sol, path=png)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pid.png"]
+
+
+def test_interrupted_optimize_history_says_partial(tmp_path, monkeypatch):
+    # Before: the history written after each step had no mark of completion,
+    # so the file of a run killed after step 1 of 3 read as a finished study.
+    calls = []
+
+    def fake(prob, thetas, pairs, seeds, chunk=None, sigma=None):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        est = dict(value=1.0, value_se=0.1, grad=np.zeros(len(prob.params)),
+                   grad_se=np.zeros(len(prob.params)), simulations=2, failed=0)  # fmt: skip
+        return [est for _ in thetas]
+
+    monkeypatch.setattr(pidjax._optimize, "_score_estimates", fake)
+    out = tmp_path / "h.json"
+    with pytest.raises(KeyboardInterrupt):
+        pidjax.optimize_container((1, 1), steps=3, out=out, progress=False, t_end=0.05)
+    body = json.loads(out.read_text())
+    assert body["complete"] is False and body["steps_done"] == 1
+    assert body["steps_planned"] == 3
+    calls.clear()  # one step: the interruption never comes
+    pidjax.optimize_container((1, 1), steps=1, out=out, progress=False, t_end=0.05)
+    body = json.loads(out.read_text())
+    assert body["complete"] is True and body["steps_done"] == 1
+    assert isinstance(pidjax.DesignHistory.load(out), pidjax.DesignHistory)
+
+
+def _tmpfs(path, size):
+    path.mkdir()
+    rc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                        capture_output=True)  # fmt: skip
+    if rc.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+
+
+def test_full_disk_during_a_sweep(tmp_path):
+    # Before: h5netcdf's writer hit "No space left on device", then the
+    # interpreter crashed (exit 139), leaving chunk and sweep.nc temporaries.
+    ref = _small_sweep(tmp_path / "ref")  # also sizes the files
+    chunk = (tmp_path / "ref" / "chunks" / "chunk_00000.nc").stat().st_size
+    manifest = (tmp_path / "ref" / "manifest.json").stat().st_size
+    assert chunk > 2 * 4096 > manifest
+    disk = tmp_path / "disk"
+    _tmpfs(disk, 8192)
+    try:
+        with pytest.raises(OSError, match=r"cannot write .*chunk_00000\.nc.*No space left"):
+            _small_sweep(disk / "s")
+        left = sorted(p.name for p in (disk / "s").rglob("*") if p.is_file())
+        assert left == ["manifest.json"], left
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+    assert ref["ok"].values.all()
+
+
+# --------------------------------------------------------------------------
+# Messages naming the right cause
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        # Before: "container must be finite, got [1.092, nan]".
+        (lambda: pidjax.paper_scene(3, d0=1.0), r"d0 = 1.0 m is too wide .* 2 R = 0.046"),
+        (lambda: pidjax.paper_scene(8, d0=0.04), r"d0 = 0.04 m is too wide"),
+        # Before: "C = 25.3 N s/m makes the PS critically or over-damped".
+        (lambda: pidjax.custom_scene([0.05], 0.02, 19.999, 0.1),
+         r"masses: total granule mass 19.999 kg leaves the PS a mass .* = 0.001 kg"),
+        # Before: IndexError; "F0s must be ..." for a NaN scale.
+        (lambda: pidjax.metrics_ensemble(pidjax.paper_scene(1), F0=5e3, n=0),
+         r"n must be a positive integer"),
+        (lambda: pidjax.metrics_ensemble(pidjax.paper_scene(1), F0=5e3, scale=np.nan),
+         r"scale must be a finite"),
+        (lambda: pidjax.metrics_ensemble(pidjax.paper_scene(1), F0=-1.0), r"^F0 must be"),
+        # Before: "bounds: the design ... is not a valid scene" for config 9.
+        (lambda: pidjax.optimize_container((1, 9)), r"^config must be one of \[1, 2, 3\]"),
+    ],
+)  # fmt: skip
+def test_messages_name_the_cause(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_too_wide_smoothing_suggests_valid_bounds():
+    # Before: `pidjax optimize --sigma 0.15` (3 granules, default box) failed
+    # with a NaN-container message and no way out. Now the message names the
+    # clearance limit and a box valid at that sigma, which is then accepted.
+    with pytest.raises(ValueError, match=r"too wide") as info:
+        pidjax._optimize._Problem(3, objective="r_pid", params="d0", F0=5e3, sigma=0.15,
+                                  bounds=None, fixed=None, run_kw={})  # fmt: skip
+    found = re.search(r"bounds ([0-9.e-]+),([0-9.e-]+) \[m\]", str(info.value))
+    assert found, str(info.value)
+    lo, hi = float(found[1]), float(found[2])
+    assert hi * np.exp(4 * 0.15) <= 2 * 23e-3 * (1 + 1e-3)
+    pidjax._optimize._Problem(3, objective="r_pid", params="d0", F0=5e3, sigma=0.15,
+                              bounds=[(lo, hi)], fixed=None, run_kw={})  # fmt: skip
+
+
+# --------------------------------------------------------------------------
+# Contacts beyond Hertz theory
+
+
+def test_strain_beyond_hertz_is_reported_and_warned_once():
+    # One granule under 1e7 N: the measured overlap reached 1.49 mm on R =
+    # 33.2 mm (4.5 %), and nothing said so. The strain limit is 1 %
+    # (`HERTZ_STRAIN_LIMIT`: contact radius a tenth of the radius).
+    scene = pidjax.paper_scene(1, 1)
+    with pytest.warns(pidjax.ContactStrainWarning, match=r"strain .* was 0.04") as rec:
+        sol = pidjax.simulate(scene, F0=1e7, **LANE_KW)
+    assert len([w for w in rec if w.category is pidjax.ContactStrainWarning]) == 1
+    strain = float(sol.stats.max_strain)
+    assert strain == pytest.approx(float(sol.stats.max_overlap) / 33.2e-3, rel=1e-12)
+    assert 0.03 < strain < 0.06
+    assert float(pidjax.metrics(sol)["max_strain"]) == strain
+    # An ordinary shock stays silent (warnings are errors in this suite).
+    quiet = pidjax.simulate(scene, F0=5e3, **LANE_KW)
+    assert 0 < float(quiet.stats.max_strain) < 1e-2
+
+
+# --------------------------------------------------------------------------
+# Fault injection: a sweep killed at random moments, then a chunk corrupted
+
+_KILL_SWEEP = [
+    "sweep", "--granules", "1", "--configs", "1,2,3", "--F0", "1e3,5e3,1e4",
+    "--ensemble", "2", "--t-end", "2", "--chunk-size", "1",
+]  # fmt: skip
+
+
+def _cli(out, **kw):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+    argv = [sys.executable, "-m", "pidjax.cli", *_KILL_SWEEP, "--json", "--out", str(out)]
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)  # fmt: skip
+
+
+def _data(path):
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return {k: ds[k].values.copy() for k in ds.data_vars}
+
+
+@slow
+def test_sweep_survives_random_kills_and_a_corruption(tmp_path):
+    ref = _cli(tmp_path / "ref")
+    assert ref.wait(timeout=600) == 0, ref.stderr.read()
+    expected = _data(tmp_path / "ref" / "sweep.nc")
+    out, chunks = tmp_path / "killed", tmp_path / "killed" / "chunks"
+    rng = np.random.default_rng(7)
+    kills = 0
+    while kills < 5:
+        before = len(list(chunks.glob("chunk_*.nc"))) if chunks.exists() else 0
+        proc = _cli(out)
+        # Kill once this run has written a chunk of its own, a random moment
+        # later: inside the chunk loop (its writes and renames), not in the
+        # import or the compilation.
+        while proc.poll() is None and len(list(chunks.glob("chunk_*.nc"))) <= before:
+            time.sleep(0.005)
+        time.sleep(rng.uniform(0.0, 0.15))
+        if proc.poll() is not None:
+            break  # finished before the kill: nothing left to interrupt
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        kills += 1
+    assert kills >= 5, f"only {kills} kills landed: the sweep finished too early"
+    final = _cli(out)
+    assert final.wait(timeout=600) == 0, final.stderr.read()
+    assert not list(out.rglob("*.tmp*"))
+    got = _data(out / "sweep.nc")
+    assert sorted(got) == sorted(expected)
+    for k in expected:
+        np.testing.assert_array_equal(got[k], expected[k], err_msg=k)
+    # One chunk altered in place (valid HDF5, one value changed): reported
+    # on stderr, recomputed, and the study is again bitwise the reference.
+    with h5py.File(chunks / "chunk_00004.nc", "r+") as f:
+        f["bandwidth_ps"][0] = f["bandwidth_ps"][0] * 1.5
+    again = _cli(out)
+    assert again.wait(timeout=600) == 0
+    err = again.stderr.read()
+    assert "ChunkWarning" in err and "chunk_00004.nc" in err and "checksum" in err, err
+    got = _data(out / "sweep.nc")
+    for k in expected:
+        np.testing.assert_array_equal(got[k], expected[k], err_msg=k)
