@@ -30,8 +30,9 @@ PI factor.
 
 The error norm is the maximum over channels of |error| / scale / tol, with the
 scales of `Model*.error_scales`: positions against the largest Hertz overlap,
-velocities against the post-shock PS velocity, energies against the input
-energy scale. The controller also counts impacts (accepted contact onsets) and
+velocities against the post-shock PS velocity or the scene's own largest
+initial speed, energies against the input energy scale plus the initial
+kinetic energy. The controller also counts impacts (accepted contact onsets) and
 records the largest overlap and closing speed, for the Solution's statistics.
 A contact already closed at t = 0 (gap <= 0: a zero-clearance start) counts as
 an impact at t = 0, with its closing speed, if it is closing then (the gap

@@ -652,7 +652,8 @@ def simulate(
             `SamplingWarning` (see `_check_run_args` for the measurements).
         tol: tolerance on the nondimensional local error (positions against the
             largest Hertz overlap, velocities against the post-shock PS
-            velocity, energies against the input energy scale) [-].
+            velocity or the scene's largest initial speed, energies against
+            the input energy scale plus the initial kinetic energy) [-].
         solver: "lawson5" (default: exact free flight, Dormand-Prince 5(4)),
             "lawson8" (exact free flight, Dormand-Prince 8(7): fewer steps in
             long 2D contacts at tight tolerances; a less damped PI

@@ -295,55 +295,57 @@ def no_solve(monkeypatch):
     monkeypatch.setattr(pidjax._optimize, "_score_estimates", refuse)
 
 
-def _bad_cli_cases(tmp):
-    afile = tmp / "afile.txt"
-    afile.write_text("x")
-    run = ["run", "--granules", "1", "--t-end", "0.5"]
-    sweep = ["sweep", "--granules", "1", "--t-end", "0.5", "--F0", "100"]
-    opt = ["optimize", "--granules", "1", "--steps", "1"]
-    return [
-        # Outputs (before: tracebacks, exit 1, after the computation).
-        ([*run, "--plot", "/nonexistent/x.png"], "--plot: the directory '/nonexistent'"),
-        ([*run, "--animate", "/nonexistent/x.gif"], "--animate: the directory"),
-        ([*run, "--animate", str(tmp / "a.gif"), "--fps", "0"], "--fps must be"),
-        ([*run, "--plot", str(tmp / "x.docx")], "--plot must end in one of"),
-        ([*run, "--plot", str(tmp)], "is a directory"),
-        ([*run, "--plot", ""], "--plot must be a file path"),
-        (
-            [*run, "--animate-span", "0.5,0.1", "--animate", str(tmp / "a.gif")],
-            "START < STOP",
-        ),
-        ([*sweep, "--out", str(afile)], "--out: .* exists and is not a directory"),
-        ([*sweep, "--out", "/proc/x"], "--out: cannot create the directory '/proc/x'"),
-        ([*sweep, "--out", ""], "--out must be a directory path"),
-        ([*opt, "--out", "/nonexistent/x.json"], "--out: the directory"),
-        # Numbers (before: `expected one argument`, or silently dropped items).
-        ([*run, "--d0", "-1e-3"], "d0 must be positive, got -0.001"),
-        ([*run, "--t0", "-1e-3"], "t0 must be finite and positive"),
-        ([*sweep, "--d0", "-1e-3,2e-3", "--out", str(tmp / "o")], "d0 must be positive"),
-        (
-            [*sweep, "--configs", "1,,2", "--out", str(tmp / "o")],
-            "argument --configs: empty",
-        ),
-        ([*sweep, "--configs", "1,1", "--out", str(tmp / "o")], "--configs holds repeated"),
-        (["sweep", "--F0", "100,100", "--out", str(tmp / "o")], "--F0 holds repeated"),
-        ([*sweep, "--d0", "", "--out", str(tmp / "o")], "argument --d0: empty item"),
-        ([*sweep, "--cpu-devices", "0", "--out", str(tmp / "o")], "--cpu-devices: must be"),
-        ([*opt, "--lr", "nan"], "--lr must be a finite positive"),
-        ([*run, "--t-end", "1e9"], r"t_end = 1e\+09 s .* GB of output"),
-        ([*run, "--fs", "1e12", "--t-end", "0.5"], r"fs = 1e\+12 Hz .* GB of output"),
-        ([*run, "--fs", "2000", "--max-output-bytes", "1e3"], "above max_output_bytes"),
-        # Causes (before: the bounds were blamed for an unknown config).
-        (["optimize", "--granules", "1", "--config", "9"], "config must be one of"),
-    ]
+_RUN = ["run", "--granules", "1", "--t-end", "0.5"]
+_SWEEP = ["sweep", "--granules", "1", "--t-end", "0.5", "--F0", "100"]
+_OPT = ["optimize", "--granules", "1", "--steps", "1"]
+# ({tmp}: a fresh directory holding the file afile.txt)
+_BAD_CLI = [
+    # Outputs (before: tracebacks, exit 1, after the computation).
+    ([*_RUN, "--plot", "/nonexistent/x.png"], "--plot: the directory '/nonexistent'"),
+    ([*_RUN, "--animate", "/nonexistent/x.gif"], "--animate: the directory"),
+    ([*_RUN, "--animate", "{tmp}/a.gif", "--fps", "0"], "--fps must be"),
+    ([*_RUN, "--plot", "{tmp}/x.docx"], "--plot must end in one of"),
+    ([*_RUN, "--plot", "{tmp}"], "is a directory"),
+    ([*_RUN, "--plot", ""], "--plot must be a file path"),
+    (
+        [*_RUN, "--animate-span", "0.5,0.1", "--animate", "{tmp}/a.gif"],
+        "START < STOP",
+    ),
+    ([*_SWEEP, "--out", "{tmp}/afile.txt"], "--out: .* exists and is not a directory"),
+    ([*_SWEEP, "--out", "/proc/x"], "--out: cannot create the directory '/proc/x'"),
+    ([*_SWEEP, "--out", ""], "--out must be a directory path"),
+    ([*_OPT, "--out", "/nonexistent/x.json"], "--out: the directory"),
+    # Numbers (before: `expected one argument`, or silently dropped items).
+    ([*_RUN, "--d0", "-1e-3"], "d0 must be positive, got -0.001"),
+    ([*_RUN, "--t0", "-1e-3"], "t0 must be finite and positive"),
+    ([*_SWEEP, "--d0", "-1e-3,2e-3", "--out", "{tmp}/o"], "d0 must be positive"),
+    (
+        [*_SWEEP, "--configs", "1,,2", "--out", "{tmp}/o"],
+        "argument --configs: empty",
+    ),
+    ([*_SWEEP, "--configs", "1,1", "--out", "{tmp}/o"], "--configs holds repeated"),
+    (["sweep", "--F0", "100,100", "--out", "{tmp}/o"], "--F0 holds repeated"),
+    ([*_SWEEP, "--d0", "", "--out", "{tmp}/o"], "argument --d0: empty item"),
+    ([*_SWEEP, "--cpu-devices", "0", "--out", "{tmp}/o"], "--cpu-devices: must be"),
+    ([*_OPT, "--lr", "nan"], "--lr must be a finite positive"),
+    ([*_RUN, "--t-end", "1e9"], r"t_end = 1e\+09 s .* GB of output"),
+    ([*_RUN, "--fs", "1e12", "--t-end", "0.5"], r"fs = 1e\+12 Hz .* GB of output"),
+    ([*_RUN, "--fs", "2000", "--max-output-bytes", "1e3"], "above max_output_bytes"),
+    # Causes (before: the bounds were blamed for an unknown config).
+    (["optimize", "--granules", "1", "--config", "9"], "^pidjax: config must be one of"),
+]
 
 
-def test_bad_cli_input_exits_2_before_any_simulation(tmp_path, capsys, no_solve):
-    for argv, reason in _bad_cli_cases(tmp_path):
-        rc, out, err = _main(argv, capsys)
-        assert rc == 2, (argv, err)
-        assert len(err.strip().splitlines()) == 1, (argv, err)
-        assert re.search(reason, err), (argv, err)
+@pytest.mark.parametrize("argv, reason", _BAD_CLI, ids=[r[:24] for _, r in _BAD_CLI])
+def test_bad_cli_input_exits_2_before_any_simulation(
+    argv, reason, tmp_path, capsys, no_solve
+):
+    (tmp_path / "afile.txt").write_text("x")
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    rc, out, err = _main(argv, capsys)
+    assert rc == 2, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert re.search(reason, err), err
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
 
@@ -539,11 +541,15 @@ _KILL_SWEEP = [
 ]  # fmt: skip
 
 
-def _cli(out, **kw):
+def _cli(out, *, wait=True):
+    """The sweep as a subprocess: run to the end (a CompletedProcess with its
+    output), or started (`wait=False`, a Popen without pipes, to be killed)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
     argv = [sys.executable, "-m", "pidjax.cli", *_KILL_SWEEP, "--json", "--out", str(out)]
-    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)  # fmt: skip
+    if wait:
+        return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
 
 
 def _data(path):
@@ -556,14 +562,14 @@ def _data(path):
 @slow
 def test_sweep_survives_random_kills_and_a_corruption(tmp_path):
     ref = _cli(tmp_path / "ref")
-    assert ref.wait(timeout=600) == 0, ref.stderr.read()
+    assert ref.returncode == 0, ref.stderr
     expected = _data(tmp_path / "ref" / "sweep.nc")
     out, chunks = tmp_path / "killed", tmp_path / "killed" / "chunks"
     rng = np.random.default_rng(7)
     kills = 0
     while kills < 5:
         before = len(list(chunks.glob("chunk_*.nc"))) if chunks.exists() else 0
-        proc = _cli(out)
+        proc = _cli(out, wait=False)
         # Kill once this run has written a chunk of its own, a random moment
         # later: inside the chunk loop (its writes and renames), not in the
         # import or the compilation.
@@ -571,13 +577,14 @@ def test_sweep_survives_random_kills_and_a_corruption(tmp_path):
             time.sleep(0.005)
         time.sleep(rng.uniform(0.0, 0.15))
         if proc.poll() is not None:
+            proc.wait()
             break  # finished before the kill: nothing left to interrupt
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         kills += 1
     assert kills >= 5, f"only {kills} kills landed: the sweep finished too early"
     final = _cli(out)
-    assert final.wait(timeout=600) == 0, final.stderr.read()
+    assert final.returncode == 0, final.stderr
     assert not list(out.rglob("*.tmp*"))
     got = _data(out / "sweep.nc")
     assert sorted(got) == sorted(expected)
@@ -588,8 +595,8 @@ def test_sweep_survives_random_kills_and_a_corruption(tmp_path):
     with h5py.File(chunks / "chunk_00004.nc", "r+") as f:
         f["bandwidth_ps"][0] = f["bandwidth_ps"][0] * 1.5
     again = _cli(out)
-    assert again.wait(timeout=600) == 0
-    err = again.stderr.read()
+    assert again.returncode == 0, again.stderr
+    err = again.stderr
     assert "ChunkWarning" in err and "chunk_00004.nc" in err and "checksum" in err, err
     got = _data(out / "sweep.nc")
     for k in expected:
