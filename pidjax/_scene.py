@@ -334,9 +334,9 @@ def custom_scene(
     m_ps = _as_f(M) - jnp.sum(masses)
     ks, cs, ms = _concrete(K), _concrete(C), _concrete(m_ps)
     if ks is not None and cs is not None and ms is not None and cs**2 >= 4 * ks * ms:
-        if (
-            cs**2 < 4 * ks * M_c
-        ):  # the PS alone would be underdamped: the mass left is the cause
+        # Granules holding most of M, with a C that the whole mass M would
+        # keep underdamped: the cause is the little PS mass they leave.
+        if total is not None and total > 0.5 * M_c and cs**2 < 4 * ks * M_c:
             raise ValueError(
                 f"masses: total granule mass {float(total)} kg leaves the PS a mass "
                 f"M - sum(masses) = {float(ms):.4g} kg, below C^2 / (4 K) = "
@@ -345,7 +345,8 @@ def custom_scene(
             )
         raise ValueError(
             f"C = {C} N s/m makes the PS critically or over-damped "
-            f"(C^2 >= 4 K m_ps); pidjax models an underdamped PS"
+            f"(C^2 >= 4 K m_ps, m_ps = M - sum(masses) = {float(ms):.4g} kg); "
+            "pidjax models an underdamped PS"
         )
     _check_layout(positions, radii, container, ndim=ndim)
 
