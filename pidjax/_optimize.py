@@ -523,6 +523,8 @@ def _plain(x):
         return [_plain(v) for v in x]
     if isinstance(x, dict):
         return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, np.generic):
+        return _plain(x.item())
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x
@@ -556,6 +558,11 @@ class DesignHistory:
             The rows above are those of the chain `selected`; `simulations`
             and `failed` count every chain's runs.
         selected: index of the chain the rows above belong to (0 for one).
+        answer: None, or the re-measurement at `final` (`optimize_container`'s
+            `verify`): `design` (P,) [m], `value` and `value_se` (J there, from
+            fresh runs) [unit of the measure], `grad` and `grad_se` (P,)
+            dJ/d(log p) there [unit], `simulations`, `failed`, `seed`, and the
+            `convergence` verdict of `convergence()`.
     """
 
     objective: str
@@ -576,6 +583,7 @@ class DesignHistory:
     sigma: np.ndarray | None = None
     chains: list | None = None
     selected: int = 0
+    answer: dict | None = None
 
     def averaged(self, last: int) -> np.ndarray:
         """Geometric mean of the last `last` evaluated designs [m].
@@ -586,6 +594,117 @@ class DesignHistory:
         """
         last = max(1, min(int(last), len(self.value)))
         return np.exp(np.mean(np.log(self.design[-last:]), axis=0))
+
+    def convergence(self, last: int | None = None, z: float = 2.0) -> dict:
+        """Whether the run converged: gradient significance and recent change.
+
+        The gradient is the one re-measured at `final` (`answer`) if there is
+        one, else the mean of the last `last` steps' estimates (standard
+        error: the root sum of their squared errors / `last`). A component is
+        significant if |grad / se| > `z`, unless the design sits on that
+        box wall (within sigma / 4 in log) and the gradient points out of the
+        box: the optimum of the box is on its wall. The design has settled
+        if it moved less than sigma (the smoothing's relative scatter, the
+        scale J resolves) over the last `last` updates.
+
+        Args:
+            last: steps looked at (default `settings["select_last"]`, or a
+                third of the steps; at least 1).
+            z: significance threshold on |grad| / se [-].
+
+        Returns:
+            dict: `verdict` (text), `converged` (bool; False where the
+            gradient has no standard error), `last_steps`, `grad_from`
+            ("answer" or "last steps"), `grad`, `grad_se`, `grad_z` (P,)
+            [unit of the measure, -], `significant` (P,) bools, `at_wall`
+            (P,) "lo" / "hi" / None, `design_change` (P,) |log| change over
+            the last steps [-], `value_trend` and `value_trend_se` (mean of
+            the later half of the last steps' values minus the earlier
+            half's) [unit of the measure], `sigma` [-].
+        """
+        n = len(self.value)
+        if last is None:
+            last = self.settings.get("select_last") or max(1, n // 3)
+        last = int(max(1, min(last, n)))
+        sigma = float(self.settings.get("sigma", np.nan))
+        if self.answer is not None:
+            g = np.asarray(self.answer["grad"], dtype=float)
+            se = np.asarray(self.answer["grad_se"], dtype=float)
+            source = "answer"
+        else:
+            g = np.nanmean(self.grad[-last:], axis=0)
+            se = np.sqrt(np.nansum(np.asarray(self.grad_se[-last:]) ** 2, axis=0)) / last
+            source = "last steps"
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gz = g / se
+        up = 1.0 if self.maximize else -1.0  # the direction that improves J
+        log_p, (lo, hi) = np.log(self.final), np.log(np.asarray(self.bounds)).T
+        wall = [
+            "lo" if lp - a < sigma / 4 else "hi" if b - lp < sigma / 4 else None
+            for lp, a, b in zip(log_p, lo, hi)
+        ]
+        outward = np.array(
+            [(w == "hi" and up * gi > 0) or (w == "lo" and up * gi < 0)
+             for w, gi in zip(wall, g)]
+        )  # fmt: skip
+        significant = (np.abs(gz) > z) & ~outward
+        change = np.abs(log_p - np.log(self.design[-last]))
+        v = np.asarray(self.value[-last:], dtype=float)
+        vse = np.asarray(self.value_se[-last:], dtype=float)
+        half = len(v) // 2
+        if half >= 1:
+            a, b = v[: len(v) - half], v[len(v) - half :]
+            trend = float(np.nanmean(b) - np.nanmean(a))
+            trend_se = float(
+                np.sqrt(np.nansum(vse[len(v) - half :] ** 2) / half**2
+                        + np.nansum(vse[: len(v) - half] ** 2) / (len(v) - half) ** 2)
+            )  # fmt: skip
+        else:
+            trend, trend_se = np.nan, np.nan
+        names = list(self.params)
+        if not np.all(np.isfinite(gz) | outward):
+            verdict = (
+                "undetermined: the gradient has no standard error (one antithetic "
+                "pair, or failed runs); re-measure with more pairs"
+            )
+            converged = False
+        elif significant.any():
+            parts = ", ".join(f"{p}: z = {zi:+.1f}" for p, zi, s_ in
+                              zip(names, gz, significant) if s_)  # fmt: skip
+            verdict = f"not converged: the gradient is still significant ({parts})"
+            converged = False
+        elif np.any(change > sigma):
+            parts = ", ".join(f"{p}: {100 * c:.0f} %" for p, c in zip(names, change))
+            verdict = (
+                f"not converged: the design still moves ({parts} over the last {last} "
+                f"steps, more than sigma = {100 * sigma:g} %)"
+            )
+            converged = False
+        else:
+            verdict = (
+                f"converged: no significant gradient (|z| <= {z:g}) and the design "
+                f"moved less than sigma = {100 * sigma:g} % over the last {last} steps"
+            )
+            converged = True
+            walls = [f"{p} on the {'upper' if w == 'hi' else 'lower'} wall"
+                     for p, w in zip(names, wall) if w]  # fmt: skip
+            if walls:
+                verdict += f"; {', '.join(walls)} of the box: the optimum may lie beyond"
+        return {
+            "verdict": verdict,
+            "converged": converged,
+            "last_steps": last,
+            "grad_from": source,
+            "grad": g,
+            "grad_se": se,
+            "grad_z": gz,
+            "significant": significant,
+            "at_wall": wall,
+            "design_change": change,
+            "value_trend": trend,
+            "value_trend_se": trend_se,
+            "sigma": sigma,
+        }
 
     def to_dict(self) -> dict:
         """Plain Python values (lists, floats; NaN as None), ready for JSON."""
@@ -693,6 +812,7 @@ def optimize_container(
     chains: int = 1,
     spread: float = 0.0,
     select_last: int | None = None,
+    verify: int = 0,
     progress: bool = True,
     out=None,
     t_end: float = 10.0,
@@ -763,6 +883,10 @@ def optimize_container(
             in a valley between two maxima begin on either side of it.
         select_last: steps whose values score a chain (default steps // 3);
             they should lie where the schedule has reached `sigma`.
+        verify: antithetic pairs that re-measure J and its gradient at the
+            final design after the last update, with perturbations of their
+            own (2 * verify more simulations; 0: none). The answer, with the
+            `convergence()` verdict, goes to `DesignHistory.answer`.
         progress: show a progress bar.
         out: write the history here as JSON after every step (None: do not).
         t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], ...).
@@ -813,8 +937,11 @@ def optimize_container(
         raise ValueError(f"spread must be a finite log-scale >= 0 [-], got {spread!r}")
     if spread > 0 and chains == 1:
         raise ValueError("spread spreads the starts of chains: it needs chains > 1")
+    if isinstance(verify, bool) or int(verify) != verify or verify < 0:
+        raise ValueError(f"verify must be an integer >= 0 (pairs), got {verify!r}")
     sigmas = _sigma_schedule(sigma_schedule, prob.sigma, steps)
     P = len(prob.params)
+    start_from = "given" if start is not None else "paper"
     if start is None:
         start = [_paper_value(prob.n, p) for p in prob.params]
     start = np.asarray(start, dtype=float).reshape(-1)
@@ -853,6 +980,7 @@ def optimize_container(
         "steps": steps,
         "seed": seed,
         "start": np.exp(start).tolist(),  # [m], in the box; chains spread about it
+        "start_from": start_from,  # "paper": paper_scene's values; "given": `start`
         "chains": chains,
         "spread": spread,
         "select_last": select_last,
@@ -926,4 +1054,26 @@ def optimize_container(
             bar.update(1)
     if bar is not None:
         bar.close()
+    if verify:
+        hist.answer = _verify(prob, hist, int(verify), seed)
+        if out is not None:
+            hist.save(out)
     return hist
+
+
+def _verify(prob: _Problem, hist: DesignHistory, pairs: int, seed) -> dict:
+    """J and its gradient re-measured at `hist.final` from fresh runs."""
+    vseed = (seed, 2**31 - 1)  # no step or chain draws these perturbations
+    est = _score_estimate(prob, np.log(hist.final), pairs, vseed)
+    hist.answer = {
+        "design": np.asarray(hist.final, dtype=float),
+        "value": est["value"],
+        "value_se": est["value_se"],
+        "grad": est["grad"],
+        "grad_se": est["grad_se"],
+        "simulations": est["simulations"],
+        "failed": est["failed"],
+        "seed": list(vseed),
+    }
+    hist.answer["convergence"] = hist.convergence()
+    return hist.answer

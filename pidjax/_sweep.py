@@ -87,6 +87,220 @@ def _wait_for_chunk(path: Path, lanes: np.ndarray, timeout: float = 7 * 24 * 360
     raise TimeoutError(f"chunk {path} did not appear within {timeout} s")
 
 
+def _round(x: float) -> float:
+    return float(f"{float(x):.12g}")  # a length recovered from sums, without the dust
+
+
+def _paper_layout(scene):
+    """`(config, d0, dv)` of a layout of `paper_scene` (dv None in 1D), or None.
+
+    d0 and dv follow from the container and the granules (Tables 3, 4); the
+    scene is that layout if `paper_scene` with them puts the granules at the
+    same places, at rest, with the same radii and masses.
+    """
+    from ._scene import _TABLE3, _TABLE4, ONE_GRANULE_GAPS, TWO_GRANULE_GAPS, paper_scene
+
+    n = scene.n_granules
+    if n not in _TABLE3 and n not in _TABLE4:
+        return None
+    R, pos = np.asarray(scene.radii), np.asarray(scene.positions)
+    if n in _TABLE3:
+        # d1 = 2R + 2 d0 (one granule), 4R + d0 (two granules).
+        d0 = (float(scene.length) - 2 * R.sum()) / (2 if n == 1 else 1)
+        gaps = ONE_GRANULE_GAPS if n == 1 else TWO_GRANULE_GAPS
+        candidates = [(c, d0, None) for c in gaps]
+    else:
+        d1, d2 = np.asarray(scene.size)
+        n_bottom = _TABLE4[n][4][0]
+        d0 = (d1 - 2 * R[0] * n_bottom) / (n_bottom - 1)
+        candidates = [(1, d0, d2 - (pos[:, 1].max() + R[0]))]
+    for config, d0_c, dv_c in candidates:
+        if not d0_c > 0 or (dv_c is not None and not dv_c > 0):
+            continue
+        try:
+            ref = paper_scene(n, config, d0=_round(d0_c),
+                              dv=None if dv_c is None else _round(dv_c))  # fmt: skip
+        except ValueError:
+            continue
+        same = all(
+            np.shape(a) == np.shape(b) and np.allclose(a, b, rtol=1e-9, atol=1e-12)
+            for a, b in (
+                (ref.positions, scene.positions), (ref.radii, scene.radii),
+                (ref.masses, scene.masses), (ref.velocities, scene.velocities),
+            )
+        )  # fmt: skip
+        if same:
+            return config, _round(d0_c), None if dv_c is None else _round(dv_c)
+    return None
+
+
+def _scene_coords(i: int, given: dict, scene) -> dict:
+    """The scene axis' labels of one scene: `config`, `d0`, `dv` of a paper
+    layout (config 0, d0 and dv NaN otherwise) and a `label` in words, each
+    unless the caller gave it."""
+    from ._scene import _TABLE3, _TABLE4
+
+    n = scene.n_granules
+    layout = _paper_layout(scene)
+    config, d0, dv = layout if layout is not None else (0, np.nan, None)
+    coords = {"config": config, "d0": d0, "dv": np.nan if dv is None else dv}
+    if n == 0:
+        label = "no PID"
+    elif layout is None:
+        label = f"scene {i}: {n} granule{'' if n == 1 else 's'}, custom layout"
+    else:
+        paper = _TABLE3[n][2:3] if n in _TABLE3 else _TABLE4[n][2:4]
+        label = f"Config {config}" if n in _TABLE3 else f"{n} granules"
+        for name, value, default in zip(("d0", "dv"), (d0, dv), paper):
+            if value is not None and abs(value - default) > 1e-9 * default:
+                label += f", {name} = {1e3 * value:g} mm"
+    coords["label"] = label
+    coords.update(given)
+    return coords
+
+
+def _scene_physics(scenes) -> dict:
+    """Coordinates holding each scene's physical constants (scene, granule axes)."""
+
+    def col(get):
+        return np.array([np.asarray(get(s), dtype=float) for s in scenes])
+
+    two_d = scenes[0].ndim == 2
+    out = {
+        "granule": np.arange(scenes[0].n_granules),
+        "granule_radius": (("scene", "granule"), col(lambda s: s.radii)),
+        "granule_mass": (("scene", "granule"), col(lambda s: s.masses)),
+        "granule_x0": (
+            ("scene", "granule"),
+            col(lambda s: s.positions[:, 0] if two_d else s.positions),
+        ),
+        "container_length": ("scene", col(lambda s: s.size[0] if two_d else s.length)),
+        "container_height": ("scene", col(lambda s: s.size[1] if two_d else np.nan)),
+        "ps_mass": ("scene", col(lambda s: s.ps.m)),
+        "ps_stiffness": ("scene", col(lambda s: s.ps.K)),
+        "ps_damping": ("scene", col(lambda s: s.ps.C)),
+        **{
+            k: ("scene", col(lambda s, k=k: getattr(s.material, k)))
+            for k in ("E", "nu", "alpha_n", "mu", "k_s")
+        },  # fmt: skip
+    }
+    if two_d:
+        out["granule_y0"] = (("scene", "granule"), col(lambda s: s.positions[:, 1]))
+    return out
+
+
+def _effective_run(run: dict) -> dict:
+    """Every run setting of the study, defaults included (None ones left out)."""
+    full = {**_RUN_DEFAULTS, "mode": "map", "envelope": "energy", **run}
+    return {k: v for k, v in full.items() if v is not None}
+
+
+def _api_call(n_scenes, F0, ensemble, scale, seed, out, chunk_size, run) -> str:
+    """The Python call of a study, as the dataset's `history` records it."""
+    args = [f"{n_scenes} scene{'' if n_scenes == 1 else 's'}",
+            f"F0=[{', '.join(f'{f:g}' for f in F0)}]", f"ensemble={ensemble}",
+            f"scale={scale!r}", f"seed={seed!r}"]  # fmt: skip
+    if out is not None:
+        args.append(f"out={str(out)!r}")
+    if chunk_size is not None:
+        args.append(f"chunk_size={chunk_size}")
+    args += [f"{k}={v!r}" for k, v in run.items()]
+    return f"pidjax.sweep({', '.join(args)})"
+
+
+# (units, long_name) of the coordinates; the variables' are in _labels.MEASURES.
+_COORDS = {
+    "scene": ("1", "scene index"),
+    "F0": ("N", "shock amplitude: peak of the half-sine force on the PS"),
+    "member": ("1", "ensemble member (0: the unperturbed F0)"),
+    "granule": ("1", "granule index"),
+    "config": ("1", "initial topology: the paper's Config number (0: not a paper layout)"),
+    "label": (None, "scene label"),
+    "d0": ("m", "clearance d0 of the paper's layout (NaN: not a paper layout)"),
+    "dv": (
+        "m",
+        "gap between the top row and the ceiling dv (NaN: 1D or not a paper layout)",
+    ),
+    "granule_radius": ("m", "granule radius"),
+    "granule_mass": ("kg", "granule mass"),
+    "granule_x0": ("m", "initial granule centre along x, from the container's left wall"),
+    "granule_y0": ("m", "initial granule centre along y, from the container's floor"),
+    "container_length": ("m", "container length d1 (inside, along x)"),
+    "container_height": ("m", "container height d2 (inside, along y; NaN in 1D)"),
+    "ps_mass": ("kg", "PS mass m carrying the container (M minus the granules)"),
+    "ps_stiffness": ("N/m", "PS stiffness K"),
+    "ps_damping": ("N s/m", "PS viscous damping C"),
+    "E": ("Pa", "Young's modulus of the granules and walls"),
+    "nu": ("1", "Poisson's ratio of the granules and walls"),
+    "alpha_n": ("1", "dimensionless normal damping constant of Eq. 2"),
+    "mu": ("1", "slipping friction coefficient (2D only)"),
+    "k_s": ("s/m", "tanh smoothing of the friction law (2D only)"),
+}
+_RUN_UNITS = {
+    "t_end": "s", "t0": "s", "fs": "Hz", "tol": "1", "dtmin": "s", "entry_fraction": "1",
+    "max_steps": "1", "ensemble_scale": "1", "wall_time_s": "s",
+}  # fmt: skip
+
+
+def _describe(ds, *, call: str):
+    """CF attributes: `units` and `long_name` on every variable and coordinate
+    (those the caller named get their name as long_name), the result codes'
+    `flag_values` / `flag_meanings`, and the study's `history` and `source`."""
+    import datetime
+
+    import diffrax
+
+    from . import __version__
+    from ._integrate import INVALID_INPUT
+    from ._labels import MEASURES, STATISTICS
+
+    def put(var, units, long_name):
+        if units is not None:
+            var.attrs.setdefault("units", units)
+        var.attrs.setdefault("long_name", long_name)
+
+    for name in ds.coords:
+        put(ds[name], *_COORDS.get(name, (None, name)))
+    for name in ds.data_vars:
+        base, stat = name, None
+        for suffix in STATISTICS:
+            if name.endswith(suffix) and name[: -len(suffix)] in MEASURES:
+                base, stat = name[: -len(suffix)], suffix
+        if base not in MEASURES:
+            ds[name].attrs.setdefault("long_name", name)
+            continue
+        units, long_name = MEASURES[base]
+        if stat is not None:
+            prefix, cell_methods = STATISTICS[stat]
+            long_name = f"{prefix} {long_name[0].lower()}{long_name[1:]}"
+            if cell_methods:
+                ds[name].attrs.setdefault("cell_methods", cell_methods)
+        put(ds[name], units, long_name)
+    codes = {int(item._value): n for n, item in diffrax.RESULTS._name_to_item.items()}
+    codes[INVALID_INPUT] = "invalid_input"
+    attrs = dict(ds["result"].attrs)
+    ds["result"] = ds["result"].fillna(-1).astype(np.int32)  # codes: integers
+    ds["result"].attrs.update(
+        attrs,
+        flag_values=np.array(sorted(codes), dtype=np.int32),
+        flag_meanings=" ".join(codes[c] for c in sorted(codes)),
+    )
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    ds.attrs.update(
+        Conventions="CF-1.10",
+        title=f"pidjax sweep: {ds.sizes['scene']} scene(s) x {ds.sizes['F0']} F0 x "
+        f"{ds.sizes['member']} member(s), {ds.attrs['n_granules']} granule(s)",
+        source=f"pidjax {__version__} (jax {jax.__version__}, diffrax "
+        f"{getattr(diffrax, '__version__', '?')})",
+        history=f"{now}: {call} (pidjax {__version__})",
+        references="Li, Mojahed, Chen, Bergman, Vakakis: Assessing the dissipative "
+        "capacity of particle impact dampers based on their nonlinear bandwidth "
+        "characteristics",
+        run_settings_units="; ".join(f"{k}: {u}" for k, u in _RUN_UNITS.items()),
+    )
+    return ds
+
+
 def sweep(
     scenes,
     F0,
@@ -100,6 +314,7 @@ def sweep(
     t_end: float = 10.0,
     fs: float = 2000.0,
     tol: float = 1e-9,
+    history: str | None = None,
     **run_kw,
 ):
     """Run a study over scenes x F0 x ensemble members.
@@ -119,6 +334,8 @@ def sweep(
         chunk_size: lanes per chunk (default: 4 per device).
         progress: show a progress bar (chunks, lanes per second, time left).
         t_end: horizon [s]; fs: sampling rate [Hz]; tol: solver tolerance.
+        history: the command that made the study, recorded with the time in
+            the dataset's `history` attribute (default: this Python call).
         **run_kw: passed to `run_lanes` (`t0`, `solver`, `mode`, `n_devices`...).
 
     Raises:
@@ -162,6 +379,7 @@ def sweep(
                 f"scenes[{i}] must be a Scene1D / Scene2D or a (coords dict, scene) "
                 f"pair, got {entry!r:.200}"
             )
+    given = [dict(coords) for coords, _ in entries]  # the dataset's labels (below)
     for i, (coords, _) in enumerate(entries):
         coords.setdefault("label", f"scene {i}")
     try:
@@ -277,15 +495,19 @@ def sweep(
                 ("scene", "F0"),
                 np.nanstd(v, axis=-1, ddof=1) if n_m > 1 else np.zeros(v.shape[:2]),
             )
-    coord_names = sorted({k for c, _ in entries for k in c})
+    described = [
+        _scene_coords(i, c, s) for i, (c, (_, s)) in enumerate(zip(given, entries))
+    ]
+    coord_names = sorted({k for c in described for k in c})
     coords = {
         "scene": np.arange(n_s),
         "F0": F0,
         "member": np.arange(n_m),
         **{
-            k: ("scene", [c.get(k, np.nan if k != "label" else "") for c, _ in entries])
+            k: ("scene", [c.get(k, np.nan if k != "label" else "") for c in described])
             for k in coord_names
         },
+        **_scene_physics([s for _, s in entries]),
     }
     ds = xr.Dataset(data, coords=coords)
     ds.attrs.update(
@@ -298,15 +520,12 @@ def sweep(
             "wall_time_s": time.perf_counter() - t_start,
             **{
                 k: (v if isinstance(v, int | float | str) else str(v))
-                for k, v in run.items()
+                for k, v in _effective_run(run).items()
             },
         }
     )
-    ds["F0"].attrs["units"] = "N"
-    for k, unit in (("bandwidth", "rad/s"), ("decay_time", "s"), ("r_", "%")):
-        for name in ds.data_vars:
-            if name.startswith(k):
-                ds[name].attrs["units"] = unit
+    ds = _describe(ds, call=history or _api_call(len(entries), F0, ensemble, scale, seed,
+                                                 out, chunk_size, run))  # fmt: skip
     if out_dir is not None:
         _atomic_write_dataset(ds, out_dir / "sweep.nc")
     return ds

@@ -89,8 +89,12 @@ def _add_run_options(p, *, many: bool) -> None:
             help="comma list of initial topologies: 1-3 (1 granule), 1-6 (2), 1 (stacks)",
         )  # fmt: skip
         p.add_argument(
-            "--F0", type=_floats, default=[10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4],
-            help="comma list of shock amplitudes [N]",
+            "--F0", type=_amplitudes,
+            default=[10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4],
+            metavar="LIST|START:STOP:COUNT",
+            help="shock amplitudes [N]: a comma list (100,1e3,5e3), or COUNT amplitudes "
+            "spaced evenly in log from START to STOP, both included, like numpy.geomspace "
+            "(10:1e4:20)",
         )  # fmt: skip
         p.add_argument(
             "--d0",
@@ -247,6 +251,35 @@ def _floats(text: str) -> list[float]:
     return [float(x) for x in text.split(",") if x.strip()]
 
 
+def _amplitudes(text: str) -> list[float]:
+    """Forces [N] from `a,b,c` or `START:STOP:COUNT` (COUNT log-spaced, ends included)."""
+    if ":" not in text:
+        try:
+            values = _floats(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a comma list of forces [N] or START:STOP:COUNT, got {text!r}"
+            ) from None
+        return values
+    parts = text.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        lo, hi, count = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected START:STOP:COUNT (forces [N], an integer count), got {text!r}"
+        ) from None
+    if not (0 < lo < float("inf") and 0 < hi < float("inf")) or count < 1:
+        raise argparse.ArgumentTypeError(
+            f"START:STOP:COUNT needs positive finite forces and COUNT >= 1, got {text!r}"
+        )
+    import numpy as np
+
+    # 12 digits: 10:1e4:4 gives 10, 100, 1000, 10000, not 999.9999999999998.
+    return [float(f"{x:.12g}") for x in np.geomspace(lo, hi, count)]
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
@@ -281,6 +314,11 @@ def _sweep_parser(sub):
     )
     p.add_argument("--out", required=True, help="output directory (resumable)")
     p.add_argument(
+        "--plot", default=None, metavar="FILE",
+        help="write the study's figure here (PNG, PDF, SVG): bandwidth, decay time and "
+        "their product against the input energy, ensemble mean +- standard deviation",
+    )  # fmt: skip
+    p.add_argument(
         "--coordinator", default=None,
         help="multi-host: host:port of process 0 (calls jax.distributed.initialize)",
     )  # fmt: skip
@@ -290,20 +328,22 @@ def _sweep_parser(sub):
 
 
 def sweep_scenes(granules, configs, d0s, dvs):
-    """The (coords, scene) list of a CLI sweep: configs x d0 x dv."""
+    """The (coords, scene) list of a CLI sweep: configs x d0 x dv.
+
+    The coords are the ones given (`config`, `d0`, `dv`); `pidjax.sweep` adds
+    the label and the scene's physical constants, as for any other caller.
+    """
     import pidjax
 
     entries = []
     for c in configs:
         for d0 in d0s or [None]:
             for dv in dvs or [None]:
-                coords = {"config": c, "label": f"config {c}"}
+                coords = {"config": c} if granules > 0 else {}  # no PID: no topology
                 if d0 is not None:
                     coords["d0"] = d0
-                    coords["label"] += f", d0={d0:g} m"
                 if dv is not None:
                     coords["dv"] = dv
-                    coords["label"] += f", dv={dv:g} m"
                 entries.append((coords, pidjax.paper_scene(granules, c, d0=d0, dv=dv)))
     return entries
 
@@ -335,6 +375,7 @@ def _cmd_sweep(args) -> int:
         envelope=args.envelope,
         mode=args.mode,
         progress=_progress_wanted(),
+        history=_command_line(args),
     )
     if ds is None:  # not process 0 of a multi-host sweep: its chunks are on disk
         if args.json:
@@ -350,16 +391,99 @@ def _cmd_sweep(args) -> int:
         "wall_time_s": float(ds.attrs["wall_time_s"]),
         "max_energy_residual": float(np.nanmax(ds["energy_residual"].values)),
     }
+    if args.plot:
+        from .plotting import time_bandwidth_figure
+
+        variants = ("ps", "sys") if args.granules >= 3 else ("ps",)
+        time_bandwidth_figure(ds, path=args.plot, variants=variants, title=_sweep_title(ds))
+        summary["plot"] = args.plot
     if args.json:
         print(json.dumps(summary))
     else:
-        table = ds["bandwidth_ps_mean"].to_pandas() if hasattr(ds, "to_pandas") else None
         for k, v in summary.items():
             print(f"{k:>20s} = {v}")
-        if table is not None:
-            print("bandwidth_ps [rad/s] (scene x F0):")
-            print(table.to_string())
+        print(sweep_table(ds, "bandwidth_ps"))
     return 0 if n_failed == 0 else 3
+
+
+def _command_line(args) -> str:
+    """The command as typed (`main` keeps its argv), for the dataset's history."""
+    import shlex
+
+    argv = getattr(args, "argv", None)
+    return "pidjax " + (shlex.join(argv) if argv is not None else args.command)
+
+
+def _sweep_title(ds) -> str:
+    """A study's figure title in words: "1 granule, Configs 1, 2, 3, 10 s, 3 members"."""
+    from ._labels import scene_title
+
+    parts = [scene_title(int(ds.attrs["n_granules"]))]
+    if "config" in ds.coords and int(ds.attrs["n_granules"]) in (1, 2):
+        configs = sorted({int(c) for c in ds["config"].values if c > 0})
+        if configs:
+            parts.append(f"Config{'s' if len(configs) > 1 else ''} "
+                         + ", ".join(map(str, configs)))  # fmt: skip
+    parts.append(f"{float(ds.attrs['t_end']):g} s")
+    n_m = ds.sizes["member"]
+    parts.append(f"ensemble of {n_m}" if n_m > 1 else "one run per point")
+    return ", ".join(parts)
+
+
+def sweep_table(ds, key: str = "bandwidth_ps") -> str:
+    """The printed table of a sweep's measure `key`: rows F0 [N], columns scenes.
+
+    With more than one member a cell is `mean +- standard error of the mean`
+    (the dataset's `<key>_se` where it has one, else the members' standard
+    deviation / sqrt(members that succeeded)), with `(n=k)` where fewer than
+    all members succeeded; with one member, the single run's value.
+    """
+    import warnings
+
+    import numpy as np
+    import pandas as pd
+
+    from ._labels import unit_text
+
+    n_m = ds.sizes["member"]
+    members = ds[key].values  # (scene, F0, member), NaN where a lane failed
+    mean = ds[f"{key}_mean"].values
+    n_ok = np.sum(np.isfinite(members), axis=-1)
+    if n_m > 1 and f"{key}_se" in ds:
+        se, how = ds[f"{key}_se"].values, f"the dataset's {key}_se"
+    elif n_m > 1:
+        # A cell with fewer than two members that succeeded has no SE: NaN.
+        with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            se = np.nanstd(members, axis=-1, ddof=1) / np.sqrt(n_ok)
+        how = "the members' standard deviation / sqrt(n)"
+    else:
+        se, how = None, None
+    cells = np.empty(mean.shape, dtype=object)
+    for idx in np.ndindex(mean.shape):
+        text = f"{mean[idx]:.5g}"
+        if se is not None:
+            text += f" +- {se[idx]:.2g}" if np.isfinite(se[idx]) else " +- nan"
+            if n_ok[idx] < n_m:
+                text += f" (n={n_ok[idx]})"
+        cells[idx] = text
+    labels = [str(x) for x in ds["label"].values] if "label" in ds.coords else None
+    table = pd.DataFrame(
+        cells.T,
+        index=pd.Index([f"{f:g}" for f in ds["F0"].values], name="F0 [N]"),
+        columns=labels,
+    )
+    unit = unit_text(key)
+    if se is not None:
+        head = (
+            f"{key} [{unit}]: ensemble mean +- standard error of the mean over {n_m} "
+            f"members per cell (SE from {how})"
+        )
+        if np.any(n_ok < n_m):
+            head += "; (n=k): only k members succeeded"
+    else:
+        head = f"{key} [{unit}]: one run per cell (ensemble 1: no standard error)"
+    return f"{head}\n{table.to_string()}"
 
 
 def _optimize_parser(sub):
@@ -417,6 +541,11 @@ def _optimize_parser(sub):
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the perturbations (default: 0)"
     )
+    p.add_argument(
+        "--verify", type=int, default=8, metavar="PAIRS",
+        help="antithetic pairs re-measuring J and its gradient at the final design "
+        "(fresh perturbations, 2 x PAIRS runs; 0: skip)",
+    )  # fmt: skip
     p.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
     p.add_argument("--tol", type=float, default=1e-9, help="solver tolerance [-]")
     p.add_argument("--out", default=None, help="write the history here (JSON)")
@@ -447,7 +576,7 @@ def _cmd_optimize(args) -> int:
         F0=args.F0, optimizer=optax.adam(args.lr), steps=args.steps,
         maximize=not args.minimize, start=args.start, bounds=bounds, fixed=fixed,
         sigma=args.sigma, pairs=args.pairs, seed=args.seed, chains=args.chains,
-        spread=args.spread, select_last=args.select_last,
+        spread=args.spread, select_last=args.select_last, verify=args.verify,
         progress=_progress_wanted(), out=args.out, t_end=args.t_end, tol=args.tol,
     )  # fmt: skip
     out = {
@@ -467,6 +596,7 @@ def _cmd_optimize(args) -> int:
         else [_finite_or_none(c["score"]) for c in hist.chains],
         "wall_time_s": hist.wall_time_s,
         "history": args.out,
+        **_design_answer(hist),
     }
     if args.plot:
         from .plotting import design_history
@@ -476,12 +606,85 @@ def _cmd_optimize(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
+        print(_answer_text(out))
         for k, v in out.items():
             print(f"{k:>16s} = {v}")
     if out["failed"]:
         print(f"pidjax: {out['failed']} simulations failed (left out)", file=sys.stderr)
         return 3
     return 0
+
+
+def _design_answer(hist) -> dict:
+    """The answer of an optimisation, JSON-ready: the design [m], J re-measured
+    there with its standard error, the gradient there and the convergence
+    verdict (`DesignHistory.convergence`), and where the run started."""
+    from ._labels import units_of
+
+    conv = hist.convergence()
+    ans = hist.answer or {}
+
+    def per_param(values):
+        return {p: _finite_or_none(v) for p, v in zip(hist.params, values)}
+
+    return {
+        "design": per_param(hist.final),
+        "design_units": "m",
+        "objective_units": units_of(hist.objective),
+        "value": _finite_or_none(ans["value"]) if ans else None,
+        "value_se": _finite_or_none(ans["value_se"]) if ans else None,
+        "value_runs": int(ans["simulations"]) if ans else 0,
+        "grad": per_param(conv["grad"]),
+        "grad_se": per_param(conv["grad_se"]),
+        "grad_z": per_param(conv["grad_z"]),
+        "grad_from": conv["grad_from"],
+        "design_change": per_param(conv["design_change"]),
+        "at_wall": dict(zip(hist.params, conv["at_wall"])),
+        "last_steps": conv["last_steps"],
+        "converged": conv["converged"],
+        "verdict": conv["verdict"],
+        "start_from": hist.settings.get("start_from", "given"),
+        "last_value_design": per_param(hist.design[-1]),
+        "sigma": hist.settings["sigma"],
+    }
+
+
+def _answer_text(out: dict) -> str:
+    """The printed summary of `_design_answer`'s fields (the same numbers)."""
+    unit = out["objective_units"]
+    unit = "" if unit in ("", "1") else f" {unit}"
+    design = ", ".join(f"{p} = {1e3 * v:.4g} mm" for p, v in out["design"].items())
+    start = ", ".join(
+        f"{p} = {1e3 * v:.4g} mm" for p, v in zip(out["params"], out["start"])
+    )
+    origin = "the paper's design" if out["start_from"] == "paper" else "--start"
+    lines = [f"answer: {design} (started at {start}, {origin})"]
+    name = f"smoothed {out['objective']} (sigma {100 * out['sigma']:g} %)"
+    if out["value"] is not None:
+        se = "nan" if out["value_se"] is None else f"{out['value_se']:.3g}"
+        lines.append(f"  {name} there: {out['value']:.4g} +- {se}{unit} "
+                     f"({out['value_runs']} fresh runs)")  # fmt: skip
+    else:
+        lines.append(f"  {name}: not re-measured at the answer (--verify 0); "
+                     f"last step {out['last_value']:.4g}{unit} at the design before "
+                     "the last update")  # fmt: skip
+    where = (
+        "there"
+        if out["grad_from"] == "answer"
+        else f"over the last {out['last_steps']} steps"
+    )
+    for p in out["params"]:
+        g, se, z = out["grad"][p], out["grad_se"][p], out["grad_z"][p]
+        lines.append(
+            f"  dJ/dln({p}) {where}: "
+            + ("nan" if g is None else f"{g:.3g}") + " +- "
+            + ("nan" if se is None else f"{se:.3g}") + f"{unit}"
+            + ("" if z is None else f" (z = {z:+.2f})")
+        )  # fmt: skip
+    change = ", ".join(f"{p} {100 * c:.1f} %" for p, c in out["design_change"].items())
+    lines.append(f"  design change over the last {out['last_steps']} steps: {change}")
+    lines.append(f"verdict: {out['verdict']}")
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -502,6 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of the `pidjax` command."""
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     n_cpu = getattr(args, "cpu_devices", None)
     if n_cpu:
         # Read when the CPU backend starts, i.e. at the first computation.

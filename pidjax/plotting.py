@@ -26,7 +26,7 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from ._analysis import wavelet_spectrum  # noqa: E402
 
 
-def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
+def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0, dpi=150):
     """The paper's three-panel time history of one run.
 
     Panels: (a) normalised energies eta_PS, eta_PID, eta_sys in percent of E_in
@@ -42,6 +42,7 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
             `wavelet_fs`).
         wavelet_fs: rate [Hz] the velocity is resampled to for the wavelet
             transform (bounds its cost on long records).
+        dpi: resolution of a raster `path` [dots per inch] (PDF, SVG: vector).
 
     Returns:
         The matplotlib Figure.
@@ -85,12 +86,14 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0):
     if title:
         fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=dpi)
         plt.close(fig)
     return fig
 
 
-def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear=None):
+def time_bandwidth_figure(
+    ds, *, path=None, variants=("ps",), title=None, linear=None, dpi=150
+):
     """Bandwidth, decay time and T-B product against input energy (Figs. 3, 5, 7, 9, 10).
 
     Args:
@@ -102,6 +105,7 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
         linear: (bandwidth [rad/s], decay time [s]) of the linear reference
             drawn as horizontal lines; default the PID-less 20 kg PS, `C/M`
             and `M/C` with the scene's C and M.
+        dpi: resolution of a raster `path` [dots per inch] (PDF, SVG: vector).
 
     Returns:
         The matplotlib Figure. Error bars: ensemble standard deviation.
@@ -139,7 +143,7 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
     if title:
         fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=dpi)
         plt.close(fig)
     return fig
 
@@ -412,59 +416,98 @@ def animate(
     return anim
 
 
-def design_history(history, *, path=None, title=None):
+def design_history(history, *, path=None, title=None, dpi=150):
     """The record of `optimize_container`: objective, design and gradient per step.
 
     Panels: (a) the estimate of the smoothed objective J at each step with
-    +-2 standard errors [unit of the measure]; (b) the design parameters [mm]
-    with the box bounds dashed; (c) the norm of the estimated gradient
-    |dJ/d(log p)| [unit of the measure]. The top axis counts simulations.
-    A multi-chain run draws the chain it selected as above and the other
-    chains' values and designs as thin grey lines.
+    +-2 standard errors [unit of the measure], and J re-measured at the final
+    design (`DesignHistory.answer`) where there is one; (b) the design
+    parameters [mm] with the box bounds dashed and the final design; (c) the
+    signed gradient estimate dJ/d(ln p) per parameter with +-2 standard
+    errors [unit of the measure]. The top axis counts simulations (every
+    chain's). A multi-chain run draws the chain it selected as above and the
+    other chains' values and designs as thin grey lines.
 
     Args:
         history: a `DesignHistory`.
         path: file to write (PNG, PDF, ...); None to only return the figure.
         title: figure title.
+        dpi: resolution of a raster `path` [dots per inch] (PDF, SVG: vector).
 
     Returns:
         The matplotlib Figure.
     """
-    steps = np.arange(len(history.value))
-    fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True, constrained_layout=True)
+    from matplotlib.ticker import MaxNLocator
+
+    from ._labels import unit_text
+
+    unit = unit_text(history.objective) or "unit of the measure"
+    n = len(history.value)
+    steps = np.arange(n)
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 7.5), sharex=True, layout="constrained")
     ax = axes[0]
     v, se = np.asarray(history.value), np.asarray(history.value_se)
     others = [c for k, c in enumerate(history.chains or []) if k != history.selected]
     for c in others:
         ax.plot(steps, c["value"], "-", color="0.6", lw=0.7)
-    ax.fill_between(steps, v - 2 * se, v + 2 * se, color="0.85", label="+-2 SE")
-    ax.plot(steps, v, "o-", ms=3, label="J estimate")
-    ax.set_ylabel(f"smoothed {history.objective}")
+    ax.fill_between(steps, v - 2 * se, v + 2 * se, color="0.85", label="$\\pm$2 SE")
+    ax.plot(steps, v, "o-", ms=3, label="J estimate at the step's design")
+    ans = history.answer
+    if ans is not None and ans.get("value") is not None:
+        a_se = ans.get("value_se")
+        a_se = np.nan if a_se is None else float(a_se)
+        runs = int(ans["simulations"])
+        ax.errorbar([n], [float(ans["value"])], yerr=[2 * a_se], fmt="*", ms=10,
+                    color="C3", capsize=3, clip_on=False,
+                    label=f"final design, {runs} fresh runs")  # fmt: skip
+    ax.set_ylabel(f"smoothed {history.objective} [{unit}]")
     ax.legend(fontsize=8)
+    # Simulations grow by the same count every step: a linear top axis.
+    per_step = float(history.simulations[-1]) / n
     top = ax.secondary_xaxis(
-        "top",
-        functions=(
-            lambda s: np.interp(s, steps, history.simulations),
-            lambda n: np.interp(n, history.simulations, steps),
-        ),
+        "top", functions=(lambda s: (s + 1) * per_step, lambda m: m / per_step - 1)
     )
-    top.set_xlabel("simulations")
+    top.xaxis.set_major_locator(MaxNLocator(6, integer=True))
+    top.set_xlabel("simulations (cumulative)")
     ax = axes[1]
     for k, name in enumerate(history.params):
         for c in others:
             ax.plot(steps, 1e3 * np.asarray(c["design"])[:, k], "-", color="0.6", lw=0.7)
         d = 1e3 * np.asarray(history.design)[:, k]
         (line,) = ax.plot(steps, d, "o-", ms=3, label=name)
+        ax.plot([n], [1e3 * float(history.final[k])], "*", ms=10, color=line.get_color(),
+                clip_on=False)  # fmt: skip
         for b in history.bounds[k]:
             ax.axhline(1e3 * b, color=line.get_color(), ls="--", lw=0.7)
     ax.set_yscale("log")
     ax.set_ylabel("design [mm]")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, title="star: final design", title_fontsize=7)
     ax = axes[2]
-    ax.semilogy(steps, np.maximum(history.grad_norm, 1e-300), "o-", ms=3)
-    ax.set_ylabel("|dJ/d log p|")
+    g, g_se = (
+        np.asarray(history.grad, dtype=float),
+        np.asarray(history.grad_se, dtype=float),
+    )
+    for k, name in enumerate(history.params):
+        label = f"$\\partial J/\\partial \\ln {name}$"
+        ax.errorbar(steps, g[:, k], yerr=2 * np.nan_to_num(g_se[:, k]), fmt="o-", ms=3,
+                    lw=1, capsize=2, label=label)  # fmt: skip
+        if ans is not None and ans.get("grad") is not None:
+            a_g, a_gse = (
+                np.asarray(ans[key], dtype=float)[k] for key in ("grad", "grad_se")
+            )
+            ax.errorbar([n], [a_g], yerr=[2 * np.nan_to_num(a_gse)], fmt="*", ms=10,
+                        color="C3", capsize=3, clip_on=False)  # fmt: skip
+    ax.axhline(0.0, color="k", lw=0.7)
+    ax.set_ylabel(f"gradient $\\partial J/\\partial \\ln p$ [{unit}]")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
+    ax.legend(fontsize=8, title="$\\pm$2 SE", title_fontsize=7)
     ax.set_xlabel("optimizer step")
-    fig.suptitle(title or f"optimize {history.objective} over {', '.join(history.params)}")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.suptitle(
+        title
+        or f"Optimising the smoothed {history.objective} over {', '.join(history.params)}",
+        fontsize=11,
+    )
     if path is not None:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=dpi)
     return fig

@@ -36,7 +36,8 @@ def test_help_shows_units_defaults_and_exit_codes(capsys):
         assert text in " ".join(run.split()), text
     sweep = _help(capsys, "sweep")
     for text in (
-        "shock amplitudes [N] (default: 10,50,100,500,1000,2500,5000,7500,10000)",
+        "shock amplitudes [N]",
+        "(default: 10,50,100,500,1000,2500,5000,7500,10000)",
         "horizon [s] (default: 10.0)",
         "comma list of clearances [m]",
         "members per (scene, F0) [-] (default: 1)",
