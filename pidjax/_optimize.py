@@ -636,7 +636,7 @@ class DesignHistory:
             se = np.sqrt(np.nansum(np.asarray(self.grad_se[-last:]) ** 2, axis=0)) / last
             source = "last steps"
         with np.errstate(divide="ignore", invalid="ignore"):
-            gz = g / se
+            gz = np.where(g == 0, 0.0, g / se)  # an exactly flat J: z = 0
         up = 1.0 if self.maximize else -1.0  # the direction that improves J
         log_p, (lo, hi) = np.log(self.final), np.log(np.asarray(self.bounds)).T
         wall = [
