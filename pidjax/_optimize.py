@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._batch import run_lanes
+from ._labels import want_progress
 from ._metrics import METRIC_KEYS
 from ._scene import _TABLE3, _TABLE4, paper_scene
 
@@ -244,7 +245,7 @@ def smoothed_objective(
     seed: int = 0,
     fixed: dict | None = None,
     chunk: int | None = None,
-    progress: bool = False,
+    progress: bool | None = None,
     t_end: float = 10.0,
     tol: float = 1e-9,
     **run_kw,
@@ -268,7 +269,8 @@ def smoothed_objective(
         seed: seed of the perturbations.
         fixed: values [m] of parameters held fixed (others: the paper's).
         chunk: lanes per `run_lanes` call (default: all at once).
-        progress: show a progress bar.
+        progress: show a progress bar on stderr: True / False; None (default)
+            only if stderr is a terminal.
         t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], tolerance, ...).
 
     Returns:
@@ -304,7 +306,7 @@ def smoothed_objective(
     G = designs.shape[0]
     theta = np.log(designs)[:, None, :] + sigma * eps[None]  # (G, samples, P)
     bar = None
-    if progress:
+    if want_progress(progress):
         from tqdm.auto import tqdm
 
         bar = tqdm(total=G * samples, unit="run", desc="smoothed objective")
@@ -813,7 +815,7 @@ def optimize_container(
     spread: float = 0.0,
     select_last: int | None = None,
     verify: int = 0,
-    progress: bool = True,
+    progress: bool | None = None,
     out=None,
     t_end: float = 10.0,
     tol: float = 1e-9,
@@ -887,7 +889,8 @@ def optimize_container(
             final design after the last update, with perturbations of their
             own (2 * verify more simulations; 0: none). The answer, with the
             `convergence()` verdict, goes to `DesignHistory.answer`.
-        progress: show a progress bar.
+        progress: show a progress bar on stderr: True / False; None (default)
+            only if stderr is a terminal, so logs and notebook outputs stay clean.
         out: write the history here as JSON after every step (None: do not).
         t_end, tol, **run_kw: passed to `run_lanes` (horizon [s], ...).
 
@@ -989,7 +992,7 @@ def optimize_container(
         "run": {k: v for k, v in prob.run_kw.items() if isinstance(v, int | float | str)},
     }
     bar = None
-    if progress:
+    if want_progress(progress):
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps, unit="step", desc=f"optimize {prob.name}")

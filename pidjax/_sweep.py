@@ -31,6 +31,7 @@ import numpy as np
 
 from ._batch import LANE_KEYS, ensemble_F0, run_lanes, stack_scenes
 from ._integrate import SamplingWarning, _check_run_args, _ps_frequency, _require_count
+from ._labels import want_progress
 from ._metrics import METRIC_KEYS
 from ._scene import Scene1D, Scene2D
 
@@ -310,7 +311,7 @@ def sweep(
     seed: int = 0,
     out=None,
     chunk_size: int | None = None,
-    progress: bool = True,
+    progress: bool | None = None,
     t_end: float = 10.0,
     fs: float = 2000.0,
     tol: float = 1e-9,
@@ -332,7 +333,9 @@ def sweep(
         out: directory for resumable chunks and the final `sweep.nc`; None
             keeps everything in memory.
         chunk_size: lanes per chunk (default: 4 per device).
-        progress: show a progress bar (chunks, lanes per second, time left).
+        progress: show a progress bar on stderr (chunks, lanes per second,
+            time left): True / False; None (default) only if stderr is a
+            terminal, so logs and notebook outputs stay clean.
         t_end: horizon [s]; fs: sampling rate [Hz]; tol: solver tolerance.
         history: the command that made the study, recorded with the time in
             the dataset's `history` attribute (default: this Python call).
@@ -444,7 +447,7 @@ def sweep(
     if n_proc > 1 and out_dir is None:
         raise ValueError("out: a multi-process sweep needs a shared output directory")
     bar = None
-    if progress:
+    if want_progress(progress):
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_lanes, unit="lane", desc=f"chunks 0/{len(chunks)}")

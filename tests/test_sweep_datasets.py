@@ -172,3 +172,26 @@ def test_custom_layout_is_no_paper_layout():
     # One paper-sized granule off-centre by a quarter of d0: no Config.
     scene = pidjax.custom_scene([R1 + 0.5 * D0_1], R1, M1, 2 * R1 + 2 * D0_1)
     assert _paper_layout(scene) is None
+
+
+class _Terminal:
+    def __init__(self, tty):
+        self.tty = tty
+
+    def isatty(self):
+        return self.tty
+
+
+def test_progress_shows_on_a_terminal_only_unless_forced(monkeypatch, capsys):
+    from pidjax._labels import want_progress
+
+    for tty in (True, False):
+        monkeypatch.setattr("sys.stderr", _Terminal(tty))
+        assert want_progress(None) is tty
+        assert want_progress(True) is True and want_progress(False) is False
+    monkeypatch.undo()
+    scene = pidjax.paper_scene(0)
+    pidjax.sweep(scene, [100.0], t_end=0.2)  # pytest's stderr is no terminal
+    assert "lane" not in capsys.readouterr().err
+    pidjax.sweep(scene, [100.0], t_end=0.2, progress=True)
+    assert "lane" in capsys.readouterr().err
