@@ -161,20 +161,25 @@ def _scene_coords(i: int, given: dict, scene) -> dict:
 
 
 def _scene_physics(scenes) -> dict:
-    """Coordinates holding each scene's physical constants (scene, granule axes)."""
+    """Coordinates on the scene axis holding each scene's physical constants.
+
+    Granules of one scene that share a radius (mass) give it as
+    `granule_radius` (`granule_mass`), NaN where they differ; every granule's
+    own values are in the dataset's `granules` attribute (`_granules_json`).
+    No granule dimension: it would multiply `to_dataframe()` rows.
+    """
 
     def col(get):
-        return np.array([np.asarray(get(s), dtype=float) for s in scenes])
+        return np.array([float(np.asarray(get(s), dtype=float)) for s in scenes])
+
+    def shared(x):
+        x = np.asarray(x, dtype=float)
+        return float(x[0]) if x.size and np.all(x == x[0]) else np.nan
 
     two_d = scenes[0].ndim == 2
-    out = {
-        "granule": np.arange(scenes[0].n_granules),
-        "granule_radius": (("scene", "granule"), col(lambda s: s.radii)),
-        "granule_mass": (("scene", "granule"), col(lambda s: s.masses)),
-        "granule_x0": (
-            ("scene", "granule"),
-            col(lambda s: s.positions[:, 0] if two_d else s.positions),
-        ),
+    return {
+        "granule_radius": ("scene", col(lambda s: shared(s.radii))),
+        "granule_mass": ("scene", col(lambda s: shared(s.masses))),
         "container_length": ("scene", col(lambda s: s.size[0] if two_d else s.length)),
         "container_height": ("scene", col(lambda s: s.size[1] if two_d else np.nan)),
         "ps_mass": ("scene", col(lambda s: s.ps.m)),
@@ -185,9 +190,21 @@ def _scene_physics(scenes) -> dict:
             for k in ("E", "nu", "alpha_n", "mu", "k_s")
         },  # fmt: skip
     }
-    if two_d:
-        out["granule_y0"] = (("scene", "granule"), col(lambda s: s.positions[:, 1]))
-    return out
+
+
+def _granules_json(scenes) -> str:
+    """Every scene's granules as JSON: radii [m], masses [kg], initial centres
+    from the container's lower-left corner [m] and velocities [m/s]."""
+    rows = [
+        {
+            "radii": np.asarray(s.radii).tolist(),
+            "masses": np.asarray(s.masses).tolist(),
+            "positions": np.asarray(s.positions).tolist(),
+            "velocities": np.asarray(s.velocities).tolist(),
+        }
+        for s in scenes
+    ]
+    return json.dumps(rows)
 
 
 def _effective_run(run: dict) -> dict:
@@ -214,7 +231,6 @@ _COORDS = {
     "scene": ("1", "scene index"),
     "F0": ("N", "shock amplitude: peak of the half-sine force on the PS"),
     "member": ("1", "ensemble member (0: the unperturbed F0)"),
-    "granule": ("1", "granule index"),
     "config": ("1", "initial topology: the paper's Config number (0: not a paper layout)"),
     "label": (None, "scene label"),
     "d0": ("m", "clearance d0 of the paper's layout (NaN: not a paper layout)"),
@@ -222,10 +238,8 @@ _COORDS = {
         "m",
         "gap between the top row and the ceiling dv (NaN: 1D or not a paper layout)",
     ),
-    "granule_radius": ("m", "granule radius"),
-    "granule_mass": ("kg", "granule mass"),
-    "granule_x0": ("m", "initial granule centre along x, from the container's left wall"),
-    "granule_y0": ("m", "initial granule centre along y, from the container's floor"),
+    "granule_radius": ("m", "granule radius (NaN: radii differ, see attribute granules)"),
+    "granule_mass": ("kg", "granule mass (NaN: masses differ, see attribute granules)"),
     "container_length": ("m", "container length d1 (inside, along x)"),
     "container_height": ("m", "container height d2 (inside, along y; NaN in 1D)"),
     "ps_mass": ("kg", "PS mass m carrying the container (M minus the granules)"),
@@ -527,6 +541,7 @@ def sweep(
             },
         }
     )
+    ds.attrs["granules"] = _granules_json([s for _, s in entries])
     ds = _describe(ds, call=history or _api_call(len(entries), F0, ensemble, scale, seed,
                                                  out, chunk_size, run))  # fmt: skip
     if out_dir is not None:

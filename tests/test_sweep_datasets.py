@@ -122,9 +122,13 @@ def test_datasets_record_the_scenes_physics(both_paths):
         np.testing.assert_allclose(ds["granule_mass"].values, M1, rtol=1e-12)
         np.testing.assert_allclose(ds["container_length"].values, 2 * R1 + 2 * D0_1)
         # Config 1 centred, Config 2 against the right wall (gaps 2 d0 | 0).
-        np.testing.assert_allclose(
-            ds["granule_x0"].values[:, 0], [R1 + D0_1, R1 + 2 * D0_1], rtol=1e-12
-        )
+        granules = json.loads(ds.attrs["granules"])
+        assert [g["positions"] for g in granules] == [
+            [pytest.approx(R1 + D0_1, rel=1e-12)],
+            [pytest.approx(R1 + 2 * D0_1, rel=1e-12)],
+        ]
+        assert granules[0]["radii"] == [pytest.approx(R1)] and ds.attrs["n_granules"] == 1
+        assert set(ds.sizes) == {"scene", "F0", "member"}  # no granule axis
         np.testing.assert_allclose(ds["ps_mass"].values, M - M1, rtol=1e-12)
         np.testing.assert_allclose(ds["ps_stiffness"].values, K)
         np.testing.assert_allclose(ds["ps_damping"].values, C)
