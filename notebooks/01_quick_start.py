@@ -83,7 +83,7 @@ print(f"balance residual: {float(sol.energy_residual):.2e} (relative to E_in)")
 fig = pidjax.plotting.time_history(
     sol, title=f"1 granule, Config 2, F0 = {F0:g} N (Fig. 4 style)"
 )
-fig.savefig(FIG_DIR / "nb_01_quick_start.png", dpi=80)  # shown inline at the cell's end
+fig.savefig(FIG_DIR / "nb_01_quick_start.png", dpi=150)  # shown inline at the cell's end
 
 # %% [markdown]
 # ## The measures (Eq. 7) and their ensemble spread

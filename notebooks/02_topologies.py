@@ -79,7 +79,7 @@ for ax in axes[-1]:
 for ax in axes[:, 0]:
     ax.set_ylabel("z' [mm/s]")
 fig.suptitle(f"PS velocity, every one- and two-granule topology, F0 = {F0:g} N")
-fig.savefig(FIG_DIR / "nb_02_topologies.png", dpi=80)
+fig.savefig(FIG_DIR / "nb_02_topologies.png", dpi=150)
 
 # %% [markdown]
 # ## The granules in the moving container

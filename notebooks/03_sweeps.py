@@ -70,7 +70,7 @@ ds3  # noqa: B018 (the cell's value: the dataset's summary)
 fig = pidjax.plotting.time_bandwidth_figure(
     ds3, title="One granule, Configs 1-3 (Fig. 3 style)"
 )
-fig.savefig(FIG_DIR / "nb_03_sweeps.png", dpi=80)
+fig.savefig(FIG_DIR / "nb_03_sweeps.png", dpi=150)
 
 # %% [markdown]
 # ## Fig. 7: the three-granule stack, PS and system

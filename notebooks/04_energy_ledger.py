@@ -75,7 +75,7 @@ for ax, (name, sol) in zip(axes, sols.items(), strict=True):
 axes[0].set_ylabel("share of $E_{in}$ [%]")
 handles, labels = axes[0].get_legend_handles_labels()
 fig.legend(handles, labels, loc="outside lower center", ncols=5, fontsize=8)
-fig.savefig(FIG_DIR / "nb_04_energy_ledger.png", dpi=80)
+fig.savefig(FIG_DIR / "nb_04_energy_ledger.png", dpi=150)
 
 # %% [markdown]
 # ## At the end of the record

@@ -90,7 +90,7 @@ ax.set_xlabel("clearance $d_0$ [mm]")
 ax.set_ylabel("$r_{PID}$ [%]")
 ax.set_title(f"One granule, Config 1, F0 = {F0:g} N: clearance design", fontsize=10)
 ax.legend(fontsize=8)
-fig.savefig(FIG_DIR / "nb_05_design.png", dpi=80)
+fig.savefig(FIG_DIR / "nb_05_design.png", dpi=150)
 
 # %% [markdown]
 # The optimiser's own record: the estimate per step, the design, the gradient.

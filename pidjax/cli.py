@@ -167,6 +167,7 @@ def _run_parser(sub):
 def _cmd_run(args) -> int:
     import pidjax
     from pidjax._integrate import result_name
+    from pidjax._labels import scene_title
 
     scene = pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
     if args.animate is not None:
@@ -203,7 +204,7 @@ def _cmd_run(args) -> int:
         **m,
         "wall_time_s": wall,
     }
-    title = f"{args.granules} granule(s), config {args.config}, F0 = {args.F0:g} N"
+    title = scene_title(args.granules, args.config, args.F0)
     if args.plot:
         from .plotting import time_history
 

@@ -32,7 +32,7 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0, dp
     Panels: (a) normalised energies eta_PS, eta_PID, eta_sys in percent of E_in
     (Eq. 4) with the PID-less exponential decay `exp(-C t / M)` dashed;
     (b) PS velocity z' [m/s]; (c) normalised Morlet wavelet spectrum of z'
-    with the frequency axis in Hz.
+    with the frequency axis in Hz and its colour scale below.
 
     Args:
         sol: a `Solution`.
@@ -77,12 +77,16 @@ def time_history(sol, *, path=None, title=None, f_max=None, wavelet_fs=500.0, dp
     freqs = np.geomspace(1.0, f_max, 96)
     W = np.asarray(wavelet_spectrum(v, fs_w, freqs))
     ax = axes[2]
-    ax.pcolormesh(ts[::step], freqs, W, shading="auto", cmap="Greys", rasterized=True)
+    mesh = ax.pcolormesh(ts[::step], freqs, W, shading="auto", cmap="Greys",
+                         rasterized=True, vmin=0.0, vmax=1.0)  # fmt: skip
     ax.set_yscale("log")
     ax.set_ylabel("frequency [Hz]")
     ax.set_xlabel("time [s]")
-    for a, letter in zip(axes, "abc", strict=True):
-        a.text(0.01, 0.92, f"({letter})", transform=a.transAxes, fontsize=9)
+    # Below the panel, so that the three time axes stay aligned.
+    fig.colorbar(mesh, ax=ax, location="bottom", fraction=0.06, aspect=40,
+                 label=r"wavelet magnitude of $\dot z$, $|W| / \max |W|$ [-]")  # fmt: skip
+    for a, letter in zip(axes, "abc", strict=True):  # above the panel, off the data
+        a.set_title(f"({letter})", loc="left", fontsize=9)
     if title:
         fig.suptitle(title)
     if path is not None:

@@ -18,6 +18,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import pidjax  # noqa: E402
+from pidjax._labels import scene_title  # noqa: E402
 from pidjax.cli import sweep_scenes  # noqa: E402
 from pidjax.plotting import time_bandwidth_figure, time_history  # noqa: E402
 
@@ -47,7 +48,7 @@ def sweep_figure(name, *, granules, configs, F0, variants=("ps",), argv=None):
     entries = sweep_scenes(granules, configs, None, None)
     ds = pidjax.sweep(entries, F0, ensemble=ensemble, t_end=t_end, out=out / name)
     path = fig_dir / f"{name}.png"
-    title = f"{name}: {granules} granule(s), ensemble of {ensemble}, {t_end:g} s"
+    title = f"{scene_title(granules)}, ensemble of {ensemble}, {t_end:g} s"
     time_bandwidth_figure(ds, path=path, variants=variants, title=title)
     keys = ["bandwidth_ps", "decay_time_ps", "tb_ps", "bandwidth_sys", "r_pid"]
     table = {
@@ -78,6 +79,6 @@ def history_figure(name, cases, *, argv=None):
         sol = pidjax.simulate(pidjax.paper_scene(granules, config), F0=F0, t_end=t_end)
         m = {k: round(float(v), 4) for k, v in pidjax.metrics(sol).items()}
         path = out / f"{name}_n{granules}_c{config}_F{F0:g}.png"
-        title = f"{granules} granule(s), config {config}, F0 = {F0:g} N"
+        title = scene_title(granules, config, F0)
         time_history(sol, path=path, title=title)
         print(json.dumps({"figure": str(path), **m}))

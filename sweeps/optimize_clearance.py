@@ -413,7 +413,7 @@ def figure(records, path, rec_sigma):
                     ax.plot(d[wide], val_h[wide], "o", ms=3, mfc="none", color=colors[k])
                     ax.plot(d[~wide], val_h[~wide], "o", ms=3, color=colors[k])
                     ax.plot(run["final"][0] * 1e3, run["final_value"], "*", ms=12,
-                            color=colors[k], mec="k")  # fmt: skip
+                            color=colors[k], mec="k", clip_on=False)  # fmt: skip
                 ax.axvline(
                     PAPER["d0"] * 1e3, color="0.5", ls="--", lw=0.8, label="paper d0"
                 )
@@ -439,9 +439,12 @@ def figure(records, path, rec_sigma):
                         ms=13,
                         color=colors[k],
                         mec="k",
+                        clip_on=False,  # answers on the box wall: the marker whole
                     )
                 bd = np.array(o["grid_best_design"]) * 1e3
-                ax.plot(*bd, "wX", ms=10, mec="k", label="grid best")
+                ax.plot(
+                    *bd, "wX", ms=10, mec="k", label="grid best", clip_on=False, zorder=5
+                )
                 ax.plot(
                     PAPER["d0"] * 1e3, PAPER["dv"] * 1e3, "ws", ms=8, mec="k", label="paper"
                 )
@@ -463,7 +466,7 @@ def figure(records, path, rec_sigma):
         "Adam paths (open: continuation steps at a wider sigma)"
     )
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=150)
     plt.close(fig)
 
 
