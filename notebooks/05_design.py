@@ -67,23 +67,39 @@ for d0, v, se in zip(d0_grid, land["value"], land["se"], strict=True):
 # %%
 hist = pidjax.optimize_container(
     KIND, objective="r_pid", params=("d0",), F0=F0, steps=2 if SMOKE else 25,
-    pairs=1 if SMOKE else 4, progress=False, t_end=T_END,
+    pairs=1 if SMOKE else 4, verify=1 if SMOKE else 8, progress=False, t_end=T_END,
 )  # fmt: skip
 print(f"d0: {1e3 * hist.design[0, 0]:.3f} mm -> {1e3 * hist.final[0]:.3f} mm "
       f"after {len(hist.value)} steps, {int(hist.simulations[-1])} simulations, "
       f"{hist.wall_time_s:.1f} s")  # fmt: skip
 print(f"J: {hist.value[0]:.2f} -> {hist.value[-1]:.2f} % (estimates at the first and "
-      "last step)")  # fmt: skip
+      "last step's designs)")  # fmt: skip
 print("failed simulations:", int(hist.failed[-1]))
+
+# %% [markdown]
+# The answer: `verify=8` re-measured J and its gradient at the final design with
+# 16 fresh runs, and `convergence()` says whether the run has converged: no
+# significant gradient (|z| <= 2) and a design that moved less than sigma over
+# the last steps.
+
+# %%
+ans = hist.answer
+print(f"answer: d0 = {1e3 * ans['design'][0]:.3f} mm, J = {ans['value']:.3f} "
+      f"+- {ans['value_se']:.2g} % ({ans['simulations']} fresh runs)")  # fmt: skip
+print(f"gradient there: {ans['grad'][0]:.3g} +- {ans['grad_se'][0]:.2g} % per unit ln d0")
+print("verdict:", ans["convergence"]["verdict"])
 
 # %%
 fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
 v, se = np.asarray(land["value"]), np.asarray(land["se"])
-ax.fill_between(1e3 * d0_grid, v - 2 * se, v + 2 * se, color="0.85", label="+-2 SE")
+ax.fill_between(1e3 * d0_grid, v - 2 * se, v + 2 * se, color="0.85", label="±2 SE")
 ax.plot(1e3 * d0_grid, v, "k-", lw=1, label="smoothed $r_{PID}$, grid")
 path = ax.scatter(1e3 * hist.design[:, 0], hist.value, c=np.arange(len(hist.value)),
                   cmap="viridis", zorder=3, s=18, label="optimiser steps")  # fmt: skip
-fig.colorbar(path, ax=ax, label="step")
+ax.errorbar(1e3 * hist.answer["design"][0], hist.answer["value"],
+            yerr=2 * np.nan_to_num(hist.answer["value_se"]), fmt="*", ms=12, color="C3",
+            mec="k", capsize=3, zorder=4, label="answer, re-measured ±2 SE")  # fmt: skip
+fig.colorbar(path, ax=ax, label="optimiser step")
 ax.axvline(0.4, color="C3", ls=":", lw=1, label="paper's d0 (Table 3)")
 ax.set_xscale("log")
 ax.set_xlabel("clearance $d_0$ [mm]")
