@@ -9,6 +9,17 @@ ensemble mean and standard deviation (`<key>_mean`, `<key>_std`), each lane's
 diffrax `result` code and an `ok` flag. A failed lane has NaN measures and its
 result code: reported, never silently wrong, never fatal to the sweep.
 
+The file explains itself (CF conventions): every variable and coordinate has
+`units` and `long_name`, `result` its `flag_values` / `flag_meanings`; the
+scene axis carries each scene's physical constants (granule radius and mass,
+container length and height, the PS's `ps_mass`, `ps_stiffness`,
+`ps_damping`, the material's `E`, `nu`, `alpha_n`, `mu`, `k_s`; `config`,
+`d0`, `dv` of a `paper_scene` layout, recognised from its geometry), the
+attribute `granules` every granule's radius, mass, initial centre and
+velocity (JSON), and the attributes every run setting, `source` (versions)
+and `history` (when, and the call or command line that made it). The same
+whether the study came from the API or from `pidjax sweep`.
+
 Interruption. With `out=DIR`, lanes run in chunks, each written atomically
 (temporary file, then rename) to `DIR/chunks/`; `DIR/manifest.json` records
 the study. Re-running the same study skips every chunk already on disk, so a
