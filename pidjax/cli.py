@@ -436,8 +436,8 @@ def sweep_table(ds, key: str = "bandwidth_ps") -> str:
 
     With more than one member a cell is `mean +- standard error of the mean`
     (the dataset's `<key>_se` where it has one, else the members' standard
-    deviation / sqrt(members that succeeded)), with `(n=k)` where fewer than
-    all members succeeded; with one member, the single run's value.
+    deviation / sqrt(members with a value)), with `(n=k)` where fewer than
+    all members have one; with one member, the single run's value.
     """
     import warnings
 
@@ -481,7 +481,7 @@ def sweep_table(ds, key: str = "bandwidth_ps") -> str:
             f"members per cell (SE from {how})"
         )
         if np.any(n_ok < n_m):
-            head += "; (n=k): only k members succeeded"
+            head += "; (n=k): only k members have a value (failed lanes are NaN)"
     else:
         head = f"{key} [{unit}]: one run per cell (ensemble 1: no standard error)"
     return f"{head}\n{table.to_string()}"
