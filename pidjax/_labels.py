@@ -31,6 +31,7 @@ MEASURES = {
     "result": ("1", "diffrax result code of the solve"),
     "max_overlap": ("m", "largest contact overlap at a step end"),
     "max_impact_speed": ("m/s", "largest closing speed at a contact onset"),
+    "max_strain": ("1", "largest contact strain, overlap over the smallest granule radius"),
     "ok": ("1", "the lane's solve succeeded (result code 0)"),
     "F0_lane": ("N", "shock amplitude of the lane (F0 with the member's perturbation)"),
 }
