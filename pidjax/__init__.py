@@ -14,7 +14,6 @@ from ._analysis import rms_bandwidth as rms_bandwidth
 from ._analysis import system_envelope as system_envelope
 from ._analysis import time_bandwidth_product as time_bandwidth_product
 from ._analysis import wavelet_spectrum as wavelet_spectrum
-from ._batch import metrics_ensemble as metrics_ensemble
 from ._batch import run_lanes as run_lanes
 from ._batch import stack_scenes as stack_scenes
 from ._contact import hertz_contact_time as hertz_contact_time
@@ -28,6 +27,12 @@ from ._dynamics import State2D as State2D
 from ._dynamics import make_model as make_model
 from ._energy import Ledger as Ledger
 from ._energy import balance_residual as balance_residual
+from ._ensemble import CHAOTIC_KEYS as CHAOTIC_KEYS
+from ._ensemble import DEFAULT_SIZE as DEFAULT_SIZE
+from ._ensemble import PERTURBATIONS as PERTURBATIONS
+from ._ensemble import format_plateau as format_plateau
+from ._ensemble import metrics_ensemble as metrics_ensemble
+from ._ensemble import plateau as plateau
 from ._gradients import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
 from ._gradients import CheckpointAdjoint as CheckpointAdjoint
 from ._gradients import ForwardAdjoint as ForwardAdjoint

@@ -17,9 +17,10 @@ Two batching modes (`mode=`):
 - `"vmap"`: lanes advance together in one vectorized loop per device, the
   classic JAX batch; worth it on accelerators.
 
-Ensembles: member k of a lane runs with `F0 * (1 + scale * xi_k)`, xi_0 = 0
-and xi_k standard normal (seeded): micro-perturbations that expose the chaos
-spread of every measure.
+Sweep ensembles (`ensemble_F0`): member k of a lane runs with
+`F0 * (1 + scale * xi_k)`, xi_0 = 0 and xi_k standard normal (seeded). The
+ensembles of `pidjax._ensemble` (`metrics_ensemble`, `plateau`) perturb any
+of several inputs and report standard errors.
 """
 
 from __future__ import annotations
@@ -213,49 +214,13 @@ def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
     return float(F0) * (1.0 + scale * xi)
 
 
-def metrics_ensemble(
-    scene, *, F0, n: int = 8, scale: float = 1e-10, seed: int = 0, **kwargs
-) -> dict:
-    """Measures of an ensemble of micro-perturbed runs, with their spread.
+def metrics_ensemble(scene, *, F0, n: int = 8, scale=None, seed: int = 0, **kwargs):
+    """Measures of an ensemble of perturbed runs: `pidjax.metrics_ensemble`.
 
-    The dynamics is chaotic: a relative 1e-10 change in F0 moves a 10-s
-    bandwidth by about 0.2 % at 5 kN. This runs `n` members with
-    `F0 (1 + scale xi_k)` (member 0 unperturbed) and summarises each measure.
-
-    Args:
-        scene: a scene from `paper_scene` / `custom_scene`.
-        F0: shock amplitude [N].
-        n: ensemble size.
-        scale: relative size of the F0 perturbation [-].
-        seed: seed of the perturbations.
-        **kwargs: passed to `run_lanes` (t_end [s] is required; fs, tol, ...).
-
-    Returns:
-        `{key: {"mean", "std", "min", "max", "members"}}` for every key of
-        `pidjax.metrics` (numpy values; "members" has shape (n,)). Failed
-        members are excluded from the statistics and counted in
-        `{"failed": k}` under the key "failed".
-
-    Example:
-        >>> import jax; jax.config.update("jax_enable_x64", True)
-        >>> import pidjax
-        >>> e = pidjax.metrics_ensemble(pidjax.paper_scene(0), F0=5e3, n=2, t_end=10.0)
-        >>> round(float(e["bandwidth_ps"]["mean"]), 3)
-        1.265
+    Kept here for code that imports it from this module; the implementation,
+    arguments (F0 [N], n, scale, perturb, target_se, ...) and returned
+    statistics are those of `pidjax._ensemble.metrics_ensemble`.
     """
-    kwargs.setdefault("t_end", 10.0)
-    F0s = ensemble_F0(F0, n, scale, seed)
-    scenes = stack_scenes([scene] * n)
-    out = run_lanes(scenes, F0s, **kwargs)
-    ok = out["result"] == 0
-    summary = {"failed": int(np.sum(~ok))}
-    for k in METRIC_KEYS:
-        v = out[k][ok]
-        summary[k] = {
-            "mean": float(np.mean(v)) if v.size else np.nan,
-            "std": float(np.std(v, ddof=1)) if v.size > 1 else 0.0,
-            "min": float(np.min(v)) if v.size else np.nan,
-            "max": float(np.max(v)) if v.size else np.nan,
-            "members": out[k],
-        }
-    return summary
+    from ._ensemble import metrics_ensemble as _metrics_ensemble
+
+    return _metrics_ensemble(scene, F0=F0, n=n, scale=scale, seed=seed, **kwargs)

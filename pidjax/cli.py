@@ -135,18 +135,39 @@ def _add_run_options(p, *, many: bool) -> None:
 
 
 def _run_parser(sub):
+    from ._ensemble import PERTURBATIONS
+
     p = sub.add_parser(
         "run",
-        help="simulate one paper scene and print its measures",
+        help="simulate one paper scene (an ensemble) and print its measures",
         description="Simulate one paper scene under a half-sine shock and print its\n"
-        "measures (SI units).",
+        "measures (SI units). The 2D stacks, and one granule at some amplitudes,\n"
+        "are chaotic: by default an ensemble of runs with a perturbed input is\n"
+        "solved and each measure printed as mean ± standard error (n members);\n"
+        "--single prints one trajectory (one sample).",
         epilog=EXIT_CODES,
         formatter_class=_Help,
     )
     _add_run_options(p, many=False)
     p.add_argument(
-        "--plot", default=None, help="write the three-panel figure here (PNG, PDF)"
-    )
+        "--single", action="store_true",
+        help="one trajectory at the nominal input instead of an ensemble",
+    )  # fmt: skip
+    p.add_argument("--members", type=int, default=RUN_MEMBERS, help="ensemble members [-]")
+    p.add_argument(
+        "--perturb", default="F0", choices=PERTURBATIONS,
+        help="the perturbed input of the ensemble",
+    )  # fmt: skip
+    p.add_argument(
+        "--scale", type=float, default=None,
+        help="perturbation size: relative [-] (F0, parameters) or [m] (positions) "
+        "(default: 1e-4 relative, 1e-6 m)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    p.add_argument(
+        "--plot", default=None,
+        help="write the three-panel figure of ensemble member 0 here (PNG, PDF)",
+    )  # fmt: skip
     p.add_argument(
         "--animate", default=None, metavar="PATH",
         help="write an animation of the granules in the moving container (.gif or .html)",
@@ -160,9 +181,22 @@ def _run_parser(sub):
     return p
 
 
+# Ensemble members of `pidjax run` (docs/measures.md: README's first command
+# stays under a minute on a 2-core CPU, and the SE of the 3-granule bandwidth
+# is a few per cent of its mean).
+RUN_MEMBERS = 24
+SINGLE_NOTE = "one trajectory: one sample of a chaotic system (drop --single for mean ± SE)"
+
+
+def _fmt_number(k, v, unit):
+    return f"{k:>16s} = {v:.6g} {unit}".rstrip()
+
+
 def _cmd_run(args) -> int:
     import pidjax
+    from pidjax._ensemble import CHAOTIC_KEYS, UNITS
     from pidjax._integrate import result_name
+    from pidjax._metrics import METRIC_KEYS
 
     scene = pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
     if args.animate is not None:
@@ -174,32 +208,64 @@ def _cmd_run(args) -> int:
             raise ValueError(
                 f"--animate-span takes START,STOP [s], got {args.animate_span}"
             )
+    if not args.single and args.members < 2:
+        raise ValueError(f"--members must be at least 2, got {args.members}")
+    run_kw = dict(t_end=args.t_end, t0=args.t0, fs=args.fs, tol=args.tol,
+                  solver=args.solver)  # fmt: skip
     t = time.perf_counter()
-    with _Elapsed(f"pidjax: compiling and solving {args.t_end:g} s ..."):
-        sol = pidjax.simulate(
-            scene,
-            F0=args.F0,
-            t_end=args.t_end,
-            t0=args.t0,
-            fs=args.fs,
-            tol=args.tol,
-            solver=args.solver,
-            throw=False,
-        )
-        m = {k: float(v) for k, v in pidjax.metrics(sol, envelope=args.envelope).items()}
+    ens = None
+    F0_0 = args.F0
+    if args.single:
+        with _Elapsed(f"pidjax: compiling and solving {args.t_end:g} s ..."):
+            sol = pidjax.simulate(scene, F0=args.F0, throw=False, **run_kw)
+            single = pidjax.metrics(sol, envelope=args.envelope)
+            single = {k: float(v) for k, v in single.items()}
+    else:
+        # One simulate call per member: one compilation (run_lanes compiles
+        # once per device, slower to start for a few dozen members), and the
+        # figure shows member 0's own trajectory.
+        with _Elapsed(f"pidjax: compiling and solving {args.members} members ..."):
+            ens = pidjax.metrics_ensemble(
+                scene, F0=args.F0, n=args.members, scale=args.scale,
+                perturb=args.perturb, seed=args.seed, envelope=args.envelope,
+                batch="loop", return_first=True, **run_kw,
+            )  # fmt: skip
+        sol = ens["first"]
+        F0_0 = float(sol.F0)
     wall = time.perf_counter() - t
-    ok = bool(sol.ok)
     out = {
         "granules": args.granules,
         "config": args.config,
         "F0": args.F0,
         "t_end": args.t_end,
-        "ok": ok,
-        "result": result_name(sol.stats.result),
-        **m,
-        "wall_time_s": wall,
     }
+    if ens is None:
+        ok = bool(sol.ok)
+        out.update(ok=ok, result=result_name(sol.stats.result), **single)
+        out["n_members"] = 1
+        for k in CHAOTIC_KEYS:
+            out[f"{k}_se"] = out[f"{k}_std"] = None
+        out["note"] = SINGLE_NOTE
+    else:
+        ok = ens["failed"] == 0
+        out["ok"] = ok
+        out["result"] = "successful" if ok else f"{ens['failed']} members failed"
+        for k in METRIC_KEYS:
+            out[k] = ens[k]["mean"]
+        out["energy_residual"] = ens["energy_residual"]["max"]
+        for k in CHAOTIC_KEYS:
+            out[f"{k}_se"] = ens[k]["se"]
+            out[f"{k}_std"] = ens[k]["std"]
+        out["n_members"] = ens["n_members"]
+        out["failed_members"] = ens["failed"]
+        out["perturb"] = ens["perturb"]
+        out["scale"] = ens["scale"]
+    out["wall_time_s"] = wall
     title = f"{args.granules} granule(s), config {args.config}, F0 = {args.F0:g} N"
+    if ens is not None:
+        title += f"\nensemble member 0 of {ens['n_members']} (F0 = {F0_0:.6g} N)"
+    else:
+        title += " (one trajectory: one sample)"
     if args.plot:
         from .plotting import time_history
 
@@ -225,22 +291,96 @@ def _cmd_run(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        units = {
-            "bandwidth_ps": "rad/s", "bandwidth_sys": "rad/s", "decay_time_ps": "s",
-            "decay_time_sys": "s", "r_pid": "%", "r_ps": "%", "E_in": "J",
-            "wall_time_s": "s",
-        }  # fmt: skip
+        units = {**UNITS, "F0": "N", "t_end": "s", "wall_time_s": "s"}
+        if ens is not None:
+            unit = "m" if ens["perturb"] == "positions" else "relative"
+            print(
+                f"ensemble: {ens['n_members']} members, {ens['perturb']} perturbed by "
+                f"{ens['scale']:g} ({unit}, normal); mean ± standard error"
+            )
+        else:
+            print(f"note: {SINGLE_NOTE}")
+        skip = {f"{k}_{s}" for k in CHAOTIC_KEYS for s in ("se", "std")}
         for k, v in out.items():
-            if isinstance(v, float):
-                print(f"{k:>16s} = {v:.6g} {units.get(k, '')}".rstrip())
+            if k in skip or k == "note":
+                continue
+            if ens is not None and k in CHAOTIC_KEYS:
+                e = ens[k]
+                print(
+                    f"{k:>16s} = {e['mean']:.4g} ± {e['se']:.2g} {units[k]} "
+                    f"({e['n']} members; std {e['std']:.2g})"
+                )
+            elif ens is not None and k == "energy_residual":
+                print(_fmt_number(k, v, "- (largest over members)"))
+            elif isinstance(v, float) and not isinstance(v, bool):
+                unit = units.get(k, "-")
+                if ens is not None and k in METRIC_KEYS:
+                    unit += " (mean)"
+                print(_fmt_number(k, v, unit))
             else:
                 print(f"{k:>16s} = {v}")
     if not ok:
-        print(
-            f"pidjax: the solve failed ({result_name(sol.stats.result)})", file=sys.stderr
-        )
+        why = out["result"]
+        print(f"pidjax: the solve failed ({why})", file=sys.stderr)
         return 3
     return 0
+
+
+def _plateau_parser(sub):
+    from ._ensemble import PERTURBATIONS
+
+    p = sub.add_parser(
+        "plateau",
+        help="ensemble statistics per perturbation size, and where they agree",
+        description="Run an ensemble of one paper scene at each perturbation size and\n"
+        "print mean, standard error and std of every chaotic measure per size, and\n"
+        "the plateau: the sizes over which the means agree within their SEs.",
+        epilog=EXIT_CODES,
+        formatter_class=_Help,
+    )
+    _add_run_options(p, many=False)
+    p.add_argument(
+        "--perturb", default="F0", choices=PERTURBATIONS, help="the perturbed input"
+    )
+    p.add_argument(
+        "--scales", type=_floats, default=None,
+        help="comma list of sizes, increasing: relative [-] (F0, parameters) or [m] "
+        "(positions) (default: 1e-10,1e-8,1e-6,1e-4,1e-3,1e-2; positions "
+        "1e-12 ... 1e-5 m)",
+    )  # fmt: skip
+    p.add_argument("--members", type=int, default=16, help="members per size [-]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first size's draws")
+    p.add_argument(
+        "--z", type=float, default=3.0, help="agreement threshold in combined SEs [-]"
+    )
+    p.add_argument(
+        "--cpu-devices", type=int, default=os.cpu_count(),
+        help="split the CPU into this many JAX devices (members run side by side)",
+    )  # fmt: skip
+    return p
+
+
+def _cmd_plateau(args) -> int:
+    import pidjax
+
+    scene = pidjax.paper_scene(args.granules, args.config, d0=args.d0, dv=args.dv)
+    t = time.perf_counter()
+    with _Elapsed("pidjax: compiling and solving the ensembles ..."):
+        res = pidjax.plateau(
+            scene, F0=args.F0, scales=args.scales, n=args.members,
+            perturb=args.perturb, seed=args.seed, z=args.z, t_end=args.t_end,
+            t0=args.t0, fs=args.fs, tol=args.tol, solver=args.solver,
+            envelope=args.envelope,
+        )  # fmt: skip
+    res["wall_time_s"] = time.perf_counter() - t
+    res["granules"], res["config"] = args.granules, args.config
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{args.granules} granule(s), config {args.config}, {args.t_end:g} s")
+        print(pidjax.format_plateau(res))
+        print(f"wall time {res['wall_time_s']:.1f} s")
+    return 0 if res["failed"] == 0 else 3
 
 
 def _floats(text: str) -> list[float]:
@@ -495,6 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _run_parser(sub).set_defaults(func=_cmd_run)
     _sweep_parser(sub).set_defaults(func=_cmd_sweep)
+    _plateau_parser(sub).set_defaults(func=_cmd_plateau)
     _optimize_parser(sub).set_defaults(func=_cmd_optimize)
     return parser
 
