@@ -197,15 +197,25 @@ def summarize(values, ok=None) -> dict:
         ok: member mask (default all); non-finite values are left out too.
 
     Returns:
-        `{"mean", "std", "se", "n", "min", "max"}`: std with ddof = 1,
-        `se = std / sqrt(n)`, n the members counted (units of the measure;
-        std and se are NaN for n < 2: one member says nothing of the spread).
+        `{"mean", "std", "se", "n", "min", "max", "se_std"}`: std with
+        ddof = 1, `se = std / sqrt(n)`, n the members counted, se_std the
+        standard error of the std from the members' fourth moment (units of
+        the measure; std and se are NaN for n < 2: one member says nothing
+        of the spread).
     """
     v = np.asarray(values, dtype=float)
     mask = np.isfinite(v) if ok is None else (np.asarray(ok, bool) & np.isfinite(v))
     v = v[mask]
     n = int(v.size)
     std = float(np.std(v, ddof=1)) if n > 1 else np.nan
+    se_std = np.nan
+    if n > 3 and std > 0:
+        # Var(s^2) = (m4 - s^4 (n - 3)/(n - 1)) / n, then the delta method:
+        # heavy tails (large m4) widen it, as they should.
+        m4 = float(np.mean((v - v.mean()) ** 4))
+        se_std = math.sqrt(max(m4 - std**4 * (n - 3) / (n - 1), 0.0) / n) / (2 * std)
+    elif n > 1:
+        se_std = 0.0 if std == 0 else std / math.sqrt(2 * (n - 1))
     return {
         "mean": float(np.mean(v)) if n else np.nan,
         "std": std,
@@ -213,6 +223,7 @@ def summarize(values, ok=None) -> dict:
         "n": n,
         "min": float(np.min(v)) if n else np.nan,
         "max": float(np.max(v)) if n else np.nan,
+        "se_std": se_std,
     }
 
 
@@ -374,16 +385,18 @@ def _run_loop(scenes, F0s, kwargs):
 def _agree(a, b, z) -> bool:
     """Means, and spreads, of two ensembles agree within z combined SEs.
 
-    The SE of a std is taken as `std / sqrt(2 (n - 1))` (normal members).
-    Spreads are compared too: below the plateau the members stay together
-    and the spread collapses while the mean may still agree.
+    Spreads are compared too (with `se_std`, which follows the members'
+    tails): below the plateau the members stay together and the spread
+    collapses while the mean may still agree.
     """
     if a["n"] < 2 or b["n"] < 2:
         return False
-    se = math.hypot(a["se"], b["se"])
-    se_std = math.hypot(a["std"] / math.sqrt(2 * (a["n"] - 1)),
-                        b["std"] / math.sqrt(2 * (b["n"] - 1)))  # fmt: skip
-    return abs(a["mean"] - b["mean"]) <= z * se and abs(a["std"] - b["std"]) <= z * se_std
+    # A floor of 1e-9 of the mean: deterministic measures (no impacts) vary
+    # by round-off only, and that is agreement.
+    floor = 1e-9 * max(abs(a["mean"]), abs(b["mean"]))
+    tol_mean = z * math.hypot(a["se"], b["se"]) + floor
+    tol_std = z * math.hypot(a["se_std"], b["se_std"]) + floor
+    return abs(a["mean"] - b["mean"]) <= tol_mean and abs(a["std"] - b["std"]) <= tol_std
 
 
 def plateau_window(table, keys, z):
@@ -449,11 +462,12 @@ def plateau(
         **kwargs: passed to `run_lanes` (t_end [s], default 10; fs, tol, ...).
 
     Returns:
-        `{"perturb", "F0", "n", "z", "keys", "scales", "table", "failed",
-        "plateau_start", "plateau_end", "energy_residual_max"}`: `table[i][key]`
-        is `summarize` of that measure at `scales[i]` (mean, std, se, n, min,
-        max); `plateau_start` / `plateau_end` the plateau's smallest and
-        largest scale (None when no two consecutive scales agree).
+        `{"perturb", "F0", "n", "z", "keys", "scales", "table", "members",
+        "failed", "plateau_start", "plateau_end", "energy_residual_max"}`:
+        `table[i][key]` is `summarize` of that measure at `scales[i]` (mean,
+        std, se, n, min, max, se_std); `members[key]` the member values,
+        shape (scales, n); `plateau_start` / `plateau_end` the plateau's
+        smallest and largest scale (None when no two consecutive scales agree).
 
     Raises:
         ValueError: bad perturb, scales (finite, >= 0, increasing), n (>= 2),
@@ -513,6 +527,7 @@ def plateau(
         )
         if ok.any()
         else float("nan"),
+        "members": {k: out[k].reshape(len(scales), n).tolist() for k in keys},
         "plateau_start": None if best is None else scales[best[0]],
         "plateau_end": None if best is None else scales[best[1]],
     }

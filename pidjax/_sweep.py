@@ -5,7 +5,10 @@ field's convention for labelled arrays, one self-describing file per study,
 read by MATLAB, Python and the netCDF tools alike. Dimensions are `scene`
 (with coordinates `config`, `d0`, `dv`, `label`), `F0` [N] and `member`
 (ensemble); every measure of `pidjax.metrics` is a data variable, with its
-ensemble mean and standard deviation (`<key>_mean`, `<key>_std`), each lane's
+ensemble mean, standard deviation, standard error of the mean and member
+count (`<key>_mean`, `<key>_std`, `<key>_se` over the members that
+succeeded with a finite value, NaN below two; `n_members`: the members that
+succeeded per point), each lane's
 diffrax `result` code and an `ok` flag. A failed lane has NaN measures and its
 result code: reported, never silently wrong, never fatal to the sweep.
 
@@ -268,6 +271,7 @@ def sweep(
         data[k] = (("scene", "F0", "member"), v)
     data["ok"] = (("scene", "F0", "member"), ok)
     data["F0_lane"] = (("scene", "F0", "member"), lane_F0.reshape(shape))
+    data["n_members"] = (("scene", "F0"), ok.sum(axis=-1))
     for k in METRIC_KEYS:
         v = data[k][1]
         with warnings.catch_warnings():  # all members failed: NaN, said by `ok`
@@ -277,6 +281,13 @@ def sweep(
                 ("scene", "F0"),
                 np.nanstd(v, axis=-1, ddof=1) if n_m > 1 else np.zeros(v.shape[:2]),
             )
+            # Standard error of the mean over the members that count (finite).
+            count = np.sum(np.isfinite(v), axis=-1)
+            data[f"{k}_se"] = (
+                ("scene", "F0"),
+                np.where(count > 1, data[f"{k}_std"][1] / np.sqrt(np.maximum(count, 1)),
+                         np.nan),
+            )  # fmt: skip
     coord_names = sorted({k for c, _ in entries for k in c})
     coords = {
         "scene": np.arange(n_s),
