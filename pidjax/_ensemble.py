@@ -284,6 +284,7 @@ def metrics_ensemble(
         key of `pidjax.metrics` ("members" has shape (members,); failed
         members are excluded from the statistics, NaN measures too), and
         `"failed"` (failed members), `"n_members"` (members run),
+        `"result"` (each member's result code, as `run_lanes`),
         `"perturb"`, `"scale"`, `"seed"` and `"target"`: None, or
         `{"rel_se", "keys", "max_members", "met"}`.
 
@@ -343,6 +344,7 @@ def metrics_ensemble(
     summary = {
         "failed": int(np.sum(~ok)),
         "n_members": int(ok.size),
+        "result": out["result"].astype(int),
         "perturb": perturb,
         "scale": size,
         "seed": seed,
@@ -364,7 +366,9 @@ def metrics_ensemble(
 
 def _run_loop(scenes, F0s, kwargs):
     """Members one `simulate` call each: `run_lanes`' output layout, and member 0."""
-    from ._integrate import simulate
+    # The package's name, read at call time: a wrapped `pidjax.simulate`
+    # (a test's, a user's) then runs every member.
+    from . import simulate
     from ._metrics import metrics
 
     kw = dict(kwargs)

@@ -249,7 +249,11 @@ def _cmd_run(args) -> int:
     else:
         ok = ens["failed"] == 0
         out["ok"] = ok
-        out["result"] = "successful" if ok else f"{ens['failed']} members failed"
+        codes = [int(c) for c in ens["result"] if c != 0]
+        # The most frequent failure names the run (all members: one code).
+        out["result"] = (
+            "successful" if ok else result_name(max(set(codes), key=codes.count))
+        )
         for k in METRIC_KEYS:
             out[k] = ens[k]["mean"]
         out["energy_residual"] = ens["energy_residual"]["max"]
