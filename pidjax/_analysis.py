@@ -250,7 +250,7 @@ def _moving_average(energy, ts, window):
     return (jnp.interp(hi, ts, integral) - jnp.interp(lo, ts, integral)) / (hi - lo)
 
 
-def _decay_time_1d(energy, ts, window):
+def _decay_time_1d(energy, ts, window, decay="last"):
     n = energy.shape[-1]
     idx = jnp.arange(n - 1)
     i_peak = jnp.argmax(energy)
@@ -258,8 +258,13 @@ def _decay_time_1d(energy, ts, window):
     curve = energy if window is None else _moving_average(energy, ts, window)
     e0, e1 = curve[:-1], curve[1:]
     down = (e0 >= threshold) & (e1 < threshold) & (idx >= i_peak)
-    i_cross = jnp.max(jnp.where(down, idx, -1))
-    valid = (i_cross >= 0) & (curve[-1] < threshold)
+    if decay == "first":
+        i_cross = jnp.min(jnp.where(down, idx, n))
+        i_cross = jnp.where(i_cross < n, i_cross, -1)
+        valid = i_cross >= 0
+    else:
+        i_cross = jnp.max(jnp.where(down, idx, -1))
+        valid = (i_cross >= 0) & (curve[-1] < threshold)
     i0 = jnp.clip(i_cross, 0, n - 2)
     ea, eb = e0[i0], e1[i0]
     drop = jnp.where(valid, ea - eb, 1.0)  # > 0 where valid
@@ -267,15 +272,25 @@ def _decay_time_1d(energy, ts, window):
     return jnp.where(valid, t_cross - ts[i_peak], jnp.nan)
 
 
-@jax.jit
-def decay_time(energy, ts, *, window=None):
-    """Decay time ``dtau**``, in s: energy peak to its last fall below peak/e (Sect. 3).
+@functools.partial(jax.jit, static_argnames=("decay",))
+def decay_time(energy, ts, *, window=None, decay="last"):
+    """Decay time ``dtau**``, in s: energy peak to its fall below peak/e (Sect. 3).
 
     The peak is the largest sample of ``energy`` (for the PS under the shock,
-    reached at the end of the shock). The crossing is the last downward
-    crossing of ``peak / e`` after the peak, interpolated linearly between the
-    two samples around it, so a later transfer of energy back from the
-    granules that lifts the energy above ``peak / e`` again counts.
+    reached at the end of the shock). The crossing is a downward crossing of
+    ``peak / e`` after the peak, interpolated linearly between the two
+    samples around it. The paper's "time for the energy to decay to 1/e of
+    its initial value" has two readings where the PS takes energy back from
+    the granules and rises above ``peak / e`` again (one granule, Config 3,
+    100 N: below it by 0.3 s, back to ~50 % later):
+
+    - ``decay="last"`` (default): the last downward crossing, after which the
+      energy stays below ``peak / e``. The default because it is the time
+      the energy has *decayed* by: a transfer back from the granules that
+      lifts the energy again counts, and the reading is continuous in the
+      record (a late rise by a hair does not make the first crossing jump).
+    - ``decay="first"``: the first downward crossing, the time the energy
+      first reaches ``peak / e``; shorter or equal.
 
     A linear oscillator has an energy ``~ exp(-C t / m)``, hence ``m / C``,
     but only on average: its ``E_PS`` falls in steps (``dE/dt = -C z'^2``)
@@ -291,17 +306,21 @@ def decay_time(energy, ts, *, window=None):
         energy: array ``(..., n)`` of energies (J, or any unit), last axis time.
         ts: sample times in s, increasing; shape ``(n,)`` or ``energy.shape``.
         window: averaging window in s, or ``None``.
+        decay: ``"last"`` or ``"first"`` crossing (above).
 
     Returns:
         ``dtau**`` in s, shape ``energy.shape[:-1]``. NaN where the energy never
-        falls below ``peak / e`` after its peak, or is above it again at the
-        end of the record (not decayed within the record).
+        falls below ``peak / e`` after its peak, or (``"last"`` only) is above
+        it again at the end of the record (not decayed within the record).
     """
+    if decay not in ("last", "first"):
+        raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     energy = jnp.asarray(energy)
     ts = jnp.broadcast_to(jnp.asarray(ts, dtype=energy.dtype), energy.shape)
     batch, n = energy.shape[:-1], energy.shape[-1]
     window = None if window is None else jnp.asarray(window, dtype=energy.dtype)
-    flat = jax.vmap(_decay_time_1d, in_axes=(0, 0, None))(
+    one = functools.partial(_decay_time_1d, decay=decay)
+    flat = jax.vmap(one, in_axes=(0, 0, None))(
         energy.reshape(-1, n), ts.reshape(-1, n), window
     )
     return flat.reshape(batch)

@@ -56,7 +56,10 @@ def stack_scenes(scenes):
     return jtu.tree_map(lambda *xs: jnp.stack(xs), *scenes)
 
 
-def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope):
+def _lane(
+    scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope,
+    decay="last",
+):  # fmt: skip
     # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
     # which would stop the whole batch: the lane is marked INVALID_INPUT.
     bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin))
@@ -72,7 +75,7 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
         max_steps=max_steps,
         check_inputs=False,
     )
-    out = metrics(sol, envelope=envelope)
+    out = metrics(sol, envelope=envelope, decay=decay)
     out["result"] = jnp.where(bad, INVALID_INPUT, sol.stats.result._value)
     out["max_overlap"] = sol.stats.max_overlap
     out["max_impact_speed"] = sol.stats.max_impact_speed
@@ -80,7 +83,10 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
 
 
 @functools.lru_cache(maxsize=32)
-def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple):
+def _runner(
+    mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple,
+    decay: str = "last",
+):  # fmt: skip
     """The jitted per-device batch function for one static configuration (cached).
 
     `shapes` (scene kind, lanes per device, record length) is part of the key
@@ -90,7 +96,9 @@ def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple
     """
     del shapes
     lane = eqx.debug.assert_max_traces(
-        functools.partial(_lane, solver=solver, max_steps=max_steps, envelope=envelope),
+        functools.partial(
+            _lane, solver=solver, max_steps=max_steps, envelope=envelope, decay=decay
+        ),
         max_traces=1,
     )
 
@@ -116,6 +124,7 @@ def run_lanes(
     dtmin: float = 1e-14,
     max_steps: int = 4_000_000,
     envelope: str = "energy",
+    decay: str = "last",
     mode: str = "map",
     n_devices: int | None = None,
     pad_to: int | None = None,
@@ -128,6 +137,7 @@ def run_lanes(
         t_end, t0, fs, tol, solver, entry_fraction, dtmin, max_steps: as
             `simulate` (t_end [s], t0 [s], fs [Hz]).
         envelope: PS envelope of the bandwidth, as `metrics`.
+        decay: 1/e crossing of the decay times, "last" or "first" (`metrics`).
         mode: "map" (per-device loops) or "vmap" (vectorized lanes).
         n_devices: devices to shard lanes over (default: all local devices,
             capped at the lane count).
@@ -150,6 +160,8 @@ def run_lanes(
     """
     if mode not in ("map", "vmap"):
         raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
+    if decay not in ("last", "first"):
+        raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     if not isinstance(scenes, Scene1D | Scene2D):
         raise TypeError(
             f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
@@ -182,7 +194,7 @@ def run_lanes(
         F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
     per = F0s.shape[0] // n_dev
     kind = (type(scenes).__name__, scenes.radii.shape[1:])
-    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples))
+    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples), decay)
     f = jnp.result_type(float)
     shared = (
         jnp.asarray(t0, f),

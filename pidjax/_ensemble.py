@@ -373,11 +373,12 @@ def _run_loop(scenes, F0s, kwargs):
 
     kw = dict(kwargs)
     envelope = kw.pop("envelope", "energy")
+    decay = kw.pop("decay", "last")
     rows, first = [], None
     for sc, f in zip(scenes, F0s, strict=True):
         sol = simulate(sc, F0=float(f), throw=False, **kw)
         first = sol if first is None else first
-        m = metrics(sol, envelope=envelope)
+        m = metrics(sol, envelope=envelope, decay=decay)
         row = {k: float(m[k]) for k in METRIC_KEYS}
         row["result"] = float(sol.stats.result._value)
         row["max_overlap"] = float(sol.stats.max_overlap)

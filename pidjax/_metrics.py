@@ -33,7 +33,7 @@ METRIC_KEYS = (
 )
 
 
-def metrics(sol, *, envelope: str = "energy") -> dict:
+def metrics(sol, *, envelope: str = "energy", decay: str = "last") -> dict:
     """The paper's measures of a run.
 
     Args:
@@ -41,6 +41,8 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
         envelope: PS envelope for the bandwidth: "energy" (default,
             `sqrt(2 E_PS / m_ps)`, the more accurate; see `pidjax._analysis`)
             or "hilbert" (the Hilbert envelope of z', the paper's operator).
+        decay: the 1/e crossing of the decay times, "last" (default) or
+            "first" (`decay_time` gives both readings and why "last").
 
     Returns:
         A dict of JAX scalars:
@@ -52,7 +54,7 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
         - `bandwidth_ps`: Eq. 7 on the PS envelope [rad/s].
         - `bandwidth_sys`: Eq. 7 on `sqrt(E_PS + E_PID)`, the system envelope
           (a linear oscillator gives C/m with either) [rad/s].
-        - `decay_time_ps`, `decay_time_sys`: last 1/e crossing after the peak
+        - `decay_time_ps`, `decay_time_sys`: last (or first) 1/e crossing after the peak
           of E_PS and of E_PS + E_PID, each plus `C z z'/2`, the term that
           removes the PS's damping ripple (exact `m/C` for a linear PS) [s].
         - `tb_ps`, `tb_sys`: time-bandwidth products [-].
@@ -68,6 +70,8 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
     """
     if envelope not in ("energy", "hilbert"):
         raise ValueError(f"envelope must be 'energy' or 'hilbert', got {envelope!r}")
+    if decay not in ("last", "first"):
+        raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     led = sol.ledger
     ts = sol.ts
     fs = 1.0 / (ts[1] - ts[0])
@@ -85,8 +89,8 @@ def metrics(sol, *, envelope: str = "energy") -> dict:
     # E_PS by that ratio but decays exactly as exp(-C t/m) in free motion
     # (dV/dt = -(C/m) V), so its crossing is exact for the linear case.
     ripple = 0.5 * sol.scene.ps.C * sol.z * sol.z_dot
-    tau_ps = decay_time(led.E_PS + ripple, ts)
-    tau_sys = decay_time(E_sys + ripple, ts)
+    tau_ps = decay_time(led.E_PS + ripple, ts, decay=decay)
+    tau_sys = decay_time(E_sys + ripple, ts, decay=decay)
     return {
         "energy_residual": balance_residual(led),
         "r_pid": 100.0 * led.W_PID[-1] / E_in,

@@ -192,3 +192,24 @@ def test_cli_run_text_says_mean_se_and_members(capsys):
     assert "bandwidth_ps = 1.345 ± " in text and "rad/s (3 members" in text
     assert main([*argv, "--single"]) == 0
     assert "one sample of a chaotic system" in capsys.readouterr().out
+
+
+def test_decay_time_first_and_last_crossings_on_a_rebounding_energy():
+    # Piecewise-linear energy, breakpoints on the grid: linear interpolation
+    # is exact, so the crossings of 1/e are known in closed form.
+    ts = np.linspace(0.0, 6.0, 601)
+    E = np.interp(ts, [0.0, 2.0, 3.0, 5.0, 6.0], [1.0, 0.0, 0.6, 0.0, 0.0])
+    first = 2.0 * (1.0 - np.exp(-1.0))
+    last = 3.0 + 2.0 * (1.0 - np.exp(-1.0) / 0.6)
+    assert float(pidjax.decay_time(E, ts, decay="first")) == pytest.approx(first, abs=1e-12)
+    assert float(pidjax.decay_time(E, ts)) == pytest.approx(last, abs=1e-12)
+    # Without the rebound both readings agree; a record that ends above 1/e
+    # has no last crossing yet, but a first one.
+    plain = np.exp(-ts)
+    both = [float(pidjax.decay_time(plain, ts, decay=d)) for d in ("first", "last")]
+    assert both[0] == both[1] == pytest.approx(1.0, abs=1e-4)
+    ends_high = np.where(ts < 4.0, E, 0.6)
+    assert np.isnan(float(pidjax.decay_time(ends_high, ts)))
+    assert float(pidjax.decay_time(ends_high, ts, decay="first")) == pytest.approx(first)
+    with pytest.raises(ValueError, match="decay must be"):
+        pidjax.decay_time(E, ts, decay="middle")
