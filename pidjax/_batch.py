@@ -193,7 +193,7 @@ def run_lanes(
         )
         F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
     per = F0s.shape[0] // n_dev
-    kind = (type(scenes).__name__, scenes.radii.shape[1:])
+    kind = (type(scenes).__name__, scenes.radii.shape[1:], scenes.material.wall)
     run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples), decay)
     f = jnp.result_type(float)
     shared = (

@@ -66,6 +66,26 @@ def hertz_constant(E_eff: ArrayLike, R_eff: ArrayLike) -> Array:
     return (4.0 / 3.0) * E_eff * jnp.sqrt(R_eff)
 
 
+# How a granule-wall contact is read (SPEC_NOTES §1), as factors on the
+# granule's R and m and on the two-granule E_eff of `effective_modulus`:
+# "granule" (the paper's stated reading: the wall acts as an identical
+# granule, R_eff = R/2, m_eff = m/2) or "rigid" (a rigid flat wall of the
+# container: R_eff = R, m_eff = m, E_eff = E / (1 - nu^2), the rigid
+# half-space's).
+WALL_CONTACTS = {"granule": (0.5, 0.5, 1.0), "rigid": (1.0, 1.0, 2.0)}
+
+
+def wall_constants(wall: str, R: ArrayLike, m: ArrayLike, E_eff: ArrayLike):
+    """(R_eff [m], m_eff [kg], E_eff [Pa]) of granule-wall contacts under `wall`.
+
+    `R`, `m`: the granules' radii and masses; `E_eff`: the two-granule
+    modulus (`effective_modulus`). `wall` is a key of `WALL_CONTACTS`.
+    """
+    f_R, f_m, f_E = WALL_CONTACTS[wall]
+    R, m = jnp.asarray(R), jnp.asarray(m)
+    return f_R * R, f_m * m, jnp.broadcast_to(f_E * jnp.asarray(E_eff), R.shape)
+
+
 def effective_modulus(E: ArrayLike, nu: ArrayLike) -> Array:
     """`E_eff` of two bodies of the same material: `E / (2 (1 - nu^2))` [Pa]."""
     return E / (2.0 * (1.0 - nu**2))

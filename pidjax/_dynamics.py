@@ -24,9 +24,11 @@ to solver accuracy:
 - `W_vis`: viscous (Eq. 2 damping) dissipation.
 - `W_f`: friction dissipation (2D only).
 
-Walls (SPEC_NOTES §1): a granule-wall contact is a contact with an identical
-granule (R_eff = R/2, m_eff = m/2, same E_eff), the side walls moving with z,
-floor and ceiling fixed in y but moving with z in x.
+Walls (SPEC_NOTES §1): by default a granule-wall contact is a contact with an
+identical granule (R_eff = R/2, m_eff = m/2, same E_eff); the scene's
+`material.wall = "rigid"` reads it as a rigid flat wall instead (R_eff = R,
+m_eff = m, E_eff = E / (1 - nu^2); `_contact.WALL_CONTACTS`). The side walls
+move with z, floor and ceiling are fixed in y but move with z in x.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from ._contact import (
     hertz_constant,
     hertz_max_overlap,
     normal_force,
+    wall_constants,
 )
 from ._scene import Scene1D, Scene2D
 
@@ -228,7 +231,8 @@ class _ModelBase(eqx.Module):
         if s.n_granules == 0:
             return V / jnp.sqrt(s.ps.K / s.ps.m)
         E_eff = effective_modulus(s.material.E, s.material.nu)
-        return jnp.min(hertz_max_overlap(s.masses, s.radii / 2, E_eff, V))
+        R_w, m_w, E_w = wall_constants(s.material.wall, s.radii, s.masses, E_eff)
+        return jnp.min(hertz_max_overlap(m_w, R_w, E_w, V))
 
     def energy_scale(self):
         """Kinetic energy of the whole system at the velocity scale [J]."""
@@ -280,9 +284,10 @@ class Model1D(_ModelBase):
         delta_dot = jnp.concatenate(
             [-(y.vel - y.z_dot), y.vel - y.z_dot, -(y.vel[j] - y.vel[i]) * n]
         )
-        R_eff = jnp.concatenate([R / 2, R / 2, R[i] * R[j] / (R[i] + R[j])])
-        m_eff = jnp.concatenate([m / 2, m / 2, m[i] * m[j] / (m[i] + m[j])])
-        A = hertz_constant(E_eff, R_eff)
+        R_w, m_w, E_w = wall_constants(s.material.wall, R, m, E_eff)
+        R_eff = jnp.concatenate([R_w, R_w, R[i] * R[j] / (R[i] + R[j])])
+        m_eff = jnp.concatenate([m_w, m_w, m[i] * m[j] / (m[i] + m[j])])
+        A = hertz_constant(_contact_moduli(E_w, E_eff, 2, i.shape[0]), R_eff)
         return delta, delta_dot, A, m_eff, R_eff, n
 
     def contact_gaps(self, y: State1D):
@@ -293,8 +298,7 @@ class Model1D(_ModelBase):
     def contact_constants(self):
         """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
         *_, A, m_eff, R_eff, _ = self._candidates(self.initial_state())
-        E_eff = effective_modulus(self.scene.material.E, self.scene.material.nu)
-        return m_eff, R_eff, jnp.broadcast_to(E_eff, m_eff.shape)
+        return m_eff, R_eff, _moduli_of(self.scene, 2)
 
     def gap_acceleration_bound(self, y0, y1, h):
         """Bound on |gap''| of every candidate over the next step [m/s^2].
@@ -444,9 +448,10 @@ class Model2D(_ModelBase):
         )
         normal = jnp.concatenate([jnp.repeat(normals, N, axis=0), n_p])
         tangent = jnp.concatenate([jnp.repeat(tangents, N, axis=0), t_p])
-        R_eff = jnp.concatenate([jnp.tile(R / 2, 4), R[i] * R[j] / (R[i] + R[j])])
-        m_eff = jnp.concatenate([jnp.tile(m / 2, 4), m[i] * m[j] / (m[i] + m[j])])
-        A = hertz_constant(E_eff, R_eff)
+        R_w, m_w, E_w = wall_constants(s.material.wall, R, m, E_eff)
+        R_eff = jnp.concatenate([jnp.tile(R_w, 4), R[i] * R[j] / (R[i] + R[j])])
+        m_eff = jnp.concatenate([jnp.tile(m_w, 4), m[i] * m[j] / (m[i] + m[j])])
+        A = hertz_constant(_contact_moduli(E_w, E_eff, 4, i.shape[0]), R_eff)
         return delta, delta_dot, slip, normal, tangent, A, m_eff, R_eff
 
     def contact_gaps(self, y: State2D):
@@ -457,8 +462,7 @@ class Model2D(_ModelBase):
     def contact_constants(self):
         """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
         *_, m_eff, R_eff = self._candidates(self.initial_state())
-        E_eff = effective_modulus(self.scene.material.E, self.scene.material.nu)
-        return m_eff, R_eff, jnp.broadcast_to(E_eff, m_eff.shape)
+        return m_eff, R_eff, _moduli_of(self.scene, 4)
 
     def gap_acceleration_bound(self, y0, y1, h):
         """Bound on |gap''| of every candidate over the next step [m/s^2].
@@ -609,6 +613,19 @@ class FlatModel(eqx.Module):
 
     def error_scales(self):
         return ravel_pytree(self.model.error_scales())[0]
+
+
+def _contact_moduli(E_w, E_eff, n_walls, n_pairs):
+    """E_eff [Pa] of every candidate: n_walls x N wall contacts, then the pairs."""
+    pairs = jnp.broadcast_to(E_eff, (n_pairs,))
+    return jnp.concatenate([jnp.tile(E_w, n_walls), pairs])
+
+
+def _moduli_of(scene, n_walls):
+    E_eff = effective_modulus(scene.material.E, scene.material.nu)
+    _, _, E_w = wall_constants(scene.material.wall, scene.radii, scene.masses, E_eff)
+    n = scene.n_granules
+    return _contact_moduli(E_w, E_eff, n_walls, n * (n - 1) // 2)
 
 
 def make_model(scene, shock: HalfSineShock, *, tanh_exp=None):

@@ -43,6 +43,10 @@ class Material(eqx.Module):
         alpha_n: dimensionless normal damping constant of Eq. 2 [-].
         mu: slipping friction coefficient [-] (2D scenes only).
         k_s: friction smoothing parameter of the tanh law [s/m] (2D scenes only).
+        wall: how a granule-wall contact is read (static): "granule" (the
+            paper's: an identical granule, R_eff = R/2, m_eff = m/2) or
+            "rigid" (a rigid flat wall: R_eff = R, m_eff = m,
+            E_eff = E / (1 - nu^2)); `pidjax._contact.WALL_CONTACTS`.
     """
 
     E: Float[Array, ""]
@@ -50,6 +54,7 @@ class Material(eqx.Module):
     alpha_n: Float[Array, ""]
     mu: Float[Array, ""]
     k_s: Float[Array, ""]
+    wall: str = eqx.field(static=True, default="granule")
 
 
 class PrimaryStructure(eqx.Module):
@@ -220,6 +225,7 @@ def custom_scene(
     alpha_n: float = PAPER_ALPHA_N,
     mu: float = PAPER_MU,
     k_s: float = PAPER_K_S,
+    wall: str = "granule",
 ) -> Scene:
     """Build a scene from any granule layout.
 
@@ -240,6 +246,8 @@ def custom_scene(
         alpha_n: normal damping constant of Eq. 2 [-].
         mu: friction coefficient [-] (2D).
         k_s: friction smoothing [s/m] (2D).
+        wall: granule-wall contact reading, "granule" (default, the paper's
+            stated identical-granule wall) or "rigid" (a rigid flat wall).
 
     Returns:
         A `Scene1D` or `Scene2D`.
@@ -339,11 +347,14 @@ def custom_scene(
             f"(C^2 >= 4 K m_ps); pidjax models an underdamped PS"
         )
     _check_layout(positions, radii, container, ndim=ndim)
+    if wall not in ("granule", "rigid"):
+        raise ValueError(f"wall must be 'granule' or 'rigid', got {wall!r}")
 
     ps = PrimaryStructure(m=m_ps, K=_as_f(K), C=_as_f(C))
     material = Material(
-        E=_as_f(E), nu=_as_f(nu), alpha_n=_as_f(alpha_n), mu=_as_f(mu), k_s=_as_f(k_s)
-    )
+        E=_as_f(E), nu=_as_f(nu), alpha_n=_as_f(alpha_n), mu=_as_f(mu), k_s=_as_f(k_s),
+        wall=wall,
+    )  # fmt: skip
     if ndim == 1:
         return Scene1D(
             ps=ps,
@@ -429,7 +440,7 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             that sweeps vmap and differentiate over it.
         dv: gap between the top row and the ceiling [m] (2D stacks only).
         **kwargs: material and PS constants passed on to `custom_scene`
-            (`E`, `nu`, `alpha_n`, `mu`, `k_s`, `M`, `K`, `C`).
+            (`E`, `nu`, `alpha_n`, `mu`, `k_s`, `M`, `K`, `C`, `wall`).
 
     Returns:
         A `Scene1D` (n_granules <= 2) or `Scene2D`.

@@ -213,3 +213,23 @@ def test_decay_time_first_and_last_crossings_on_a_rebounding_energy():
     assert float(pidjax.decay_time(ends_high, ts, decay="first")) == pytest.approx(first)
     with pytest.raises(ValueError, match="decay must be"):
         pidjax.decay_time(E, ts, decay="middle")
+
+
+def test_wall_reading_is_a_named_choice_with_the_stated_constants():
+    E, nu, R, m = 200e9, 0.3, 23.0e-3, 0.4
+    E_pair = E / (2 * (1 - nu**2))  # two identical granules
+    for wall, (R_w, m_w, E_w) in {
+        "granule": (R / 2, m / 2, E_pair),
+        "rigid": (R, m, E / (1 - nu**2)),  # a rigid half-space: the sphere's E*
+    }.items():
+        scene = pidjax.paper_scene(3, 1, wall=wall)
+        model = pidjax.make_model(scene, pidjax.HalfSineShock(F0=5e3, t0=1e-3))
+        m_eff, R_eff, E_eff = (np.asarray(x) for x in model.contact_constants())
+        walls = slice(0, 4 * 3)  # 4 walls x 3 granules, then the 3 pairs
+        np.testing.assert_allclose(R_eff[walls], R_w, rtol=1e-14)
+        np.testing.assert_allclose(m_eff[walls], m_w, rtol=1e-14)
+        np.testing.assert_allclose(E_eff[walls], E_w, rtol=1e-14)
+        np.testing.assert_allclose(R_eff[12:], R / 2, rtol=1e-14)  # pairs unchanged
+        np.testing.assert_allclose(E_eff[12:], E_pair, rtol=1e-14)
+    with pytest.raises(ValueError, match="wall must be"):
+        pidjax.paper_scene(1, 1, wall="soft")
