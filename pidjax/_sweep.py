@@ -185,7 +185,7 @@ def sweep(
         raise ValueError(f"scale must be finite and >= 0, got {scale!r}")
     if chunk_size is not None:
         _require_count("chunk_size", chunk_size)
-    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {"mode", "n_devices", "envelope"}
+    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {"mode", "n_devices", "envelope", "decay"}
     if unknown:
         raise TypeError(f"sweep got unexpected keyword arguments {sorted(unknown)}")
     checked = {**_RUN_DEFAULTS, **{k: v for k, v in run_kw.items() if k in _RUN_DEFAULTS}}

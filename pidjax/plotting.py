@@ -99,16 +99,25 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
         variants: which measures to draw: "ps" (the PS) and/or "sys" (the
             integrated PS + PID system).
         title: figure title.
-        linear: (bandwidth [rad/s], decay time [s]) of the linear reference
-            drawn as horizontal lines; default the PID-less 20 kg PS, `C/M`
-            and `M/C` with the scene's C and M.
+        linear: (bandwidth [rad/s], decay time [s]) of one linear reference
+            drawn as horizontal lines; default both of the paper's: the
+            PID-less 20 kg PS (`C/M` = 1.265 rad/s, `M/C`) and the 18.8 kg PS
+            that granules which never touch a wall leave behind (`C/m_ps` =
+            1.346 rad/s, `m_ps/C`; 1.2 kg of granules in every paper PID).
 
     Returns:
-        The matplotlib Figure. Error bars: ensemble standard deviation.
+        The matplotlib Figure. Error bars: the standard error of the ensemble
+        mean (`<key>_se`; std / sqrt(members) for datasets without it).
     """
+    C = 25.30
     if linear is None:
-        C, M = 25.30, 20.0
-        linear = (C / M, M / C)
+        references = [
+            (C / 20.0, 20.0 / C, f"linear 20 kg PS (C/M = {C / 20.0:.3f} rad/s)", ":"),
+            (C / 18.8, 18.8 / C, f"linear 18.8 kg PS, granules idle "
+             f"(C/m = {C / 18.8:.3f} rad/s)", "--"),
+        ]  # fmt: skip
+    else:
+        references = [(linear[0], linear[1], "linear", ":")]
     E_in = ds["E_in_mean"].mean("scene").values
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), constrained_layout=True)
     names = [
@@ -116,22 +125,28 @@ def time_bandwidth_figure(ds, *, path=None, variants=("ps",), title=None, linear
         ("decay_time", r"$\Delta\tau^{**}$ [s]"),
         ("tb", r"$\Delta\tau^{**}\Delta\omega^{**}$ [-]"),
     ]
-    refs = (linear[0], linear[1], 1.0)
     styles = {"ps": "-o", "sys": "--s"}
-    for ax, (name, label), ref in zip(axes, names, refs, strict=True):
+    n_members = ds.sizes.get("member", 1)
+    for k_ax, (ax, (name, label)) in enumerate(zip(axes, names, strict=True)):
         for var in variants:
             key = f"{name}_{var}"
             for i in range(ds.sizes["scene"]):
                 mean = ds[f"{key}_mean"].isel(scene=i).values
-                std = ds[f"{key}_std"].isel(scene=i).values
+                if f"{key}_se" in ds:
+                    err = ds[f"{key}_se"].isel(scene=i).values
+                else:
+                    err = ds[f"{key}_std"].isel(scene=i).values / np.sqrt(n_members)
                 if not np.any(np.isfinite(mean)):
                     continue  # e.g. not decayed within the record: nothing to draw
                 lab = str(ds["label"].values[i]) if "label" in ds.coords else f"scene {i}"
                 if len(variants) > 1:
                     lab = f"{lab} ({'PS' if var == 'ps' else 'system'})"
-                ax.errorbar(E_in, mean, yerr=std, fmt=styles[var], ms=3, lw=1, capsize=2,
+                ax.errorbar(E_in, mean, yerr=err, fmt=styles[var], ms=3, lw=1, capsize=2,
                             label=lab)  # fmt: skip
-        ax.axhline(ref, color="k", lw=0.8, ls=":", label="linear")
+        for bw, tau, ref_label, ls in references:
+            ref = (bw, tau, 1.0)[k_ax]
+            lab = ref_label if k_ax < 2 else ("linear (T-B = 1)" if ls == ":" else None)
+            ax.axhline(ref, color="k", lw=0.8, ls=ls, label=lab)
         ax.set_xscale("log")
         ax.set_xlabel(r"input energy $E_{in}$ [J]")
         ax.set_ylabel(label)
