@@ -30,6 +30,7 @@ from ._energy import balance_residual as balance_residual
 from ._ensemble import CHAOTIC_KEYS as CHAOTIC_KEYS
 from ._ensemble import DEFAULT_SIZE as DEFAULT_SIZE
 from ._ensemble import PERTURBATIONS as PERTURBATIONS
+from ._ensemble import PLATEAU_KEYS as PLATEAU_KEYS
 from ._ensemble import format_plateau as format_plateau
 from ._ensemble import metrics_ensemble as metrics_ensemble
 from ._ensemble import plateau as plateau

@@ -54,6 +54,13 @@ CHAOTIC_KEYS = (
     "tb_ps",
     "tb_sys",
 )
+# The measures the plateau is judged on. Not the decay times: they are set in
+# the first ~0.5 s, before members separate at small sizes, and their spread
+# grows with the size over the whole range measured (3 granules, 5 kN:
+# std 2e-7 s at 1e-8, 0.018 s at 1e-4, 0.068 s at 1e-2; docs/measures.md):
+# the sensitivity to the input at that size, not a saturated chaotic spread.
+# They are reported beside the others.
+PLATEAU_KEYS = ("bandwidth_ps", "bandwidth_sys", "r_pid", "tb_ps")
 UNITS = {
     "energy_residual": "-",
     "r_pid": "%",
@@ -405,7 +412,14 @@ def _agree(a, b, z) -> bool:
 
 
 def plateau_window(table, keys, z):
-    """The longest run of consecutive rows of `table` that agree pairwise.
+    """The plateau among the rows of `table`: consecutive sizes that agree.
+
+    A window is a run of at least two consecutive rows whose means and stds
+    agree pairwise (`_agree`) for every key. Below the plateau the members
+    have not separated when most of the energy goes, so a window there can
+    agree with itself, with a smaller spread; the plateau is the window whose
+    spread has saturated: the largest mean relative std over `keys` (then
+    the longest, then the smallest sizes).
 
     Args:
         table: one dict per scale, `{key: summarize(...)}`, smallest scale first.
@@ -413,10 +427,20 @@ def plateau_window(table, keys, z):
         z: agreement threshold in combined standard errors [-].
 
     Returns:
-        `(first, last)` row indices of the plateau (the smallest first on
-        ties), or None when no two consecutive rows agree.
+        `(first, last)` row indices of the plateau, or None when no two
+        consecutive rows agree.
     """
-    best = None
+
+    def spread(i, j):
+        rel = [
+            table[r][k]["std"] / abs(table[r][k]["mean"])
+            for r in range(i, j + 1)
+            for k in keys
+            if table[r][k]["mean"] != 0 and math.isfinite(table[r][k]["std"])
+        ]
+        return float(np.mean(rel)) if rel else 0.0
+
+    windows = []
     for i in range(len(table)):
         for j in range(len(table) - 1, i, -1):
             if all(
@@ -424,10 +448,17 @@ def plateau_window(table, keys, z):
                 for a, b in itertools.combinations(range(i, j + 1), 2)
                 for k in keys
             ):
-                if best is None or j - i > best[1] - best[0]:
-                    best = (i, j)
+                windows.append((i, j))
                 break
-    return best
+    # Keep maximal windows only (not the tail of a longer one).
+    windows = [w for w in windows if not any(v[0] < w[0] and v[1] >= w[1] for v in windows)]
+    if not windows:
+        return None
+    # Spreads within 10 % count as equal (sampling noise of a std with
+    # n ~ 30 is ~13 %): then the longer window, then the smaller sizes.
+    top = max(spread(*w) for w in windows)
+    near = [w for w in windows if spread(*w) >= 0.9 * top]
+    return min(near, key=lambda w: (-(w[1] - w[0]), w[0]))
 
 
 def plateau(
@@ -439,7 +470,7 @@ def plateau(
     perturb: str = "F0",
     seed: int = 0,
     z: float = 3.0,
-    keys=CHAOTIC_KEYS,
+    keys=PLATEAU_KEYS,
     **kwargs,
 ) -> dict:
     """Ensemble statistics per perturbation size, and the plateau where they agree.
@@ -463,7 +494,8 @@ def plateau(
         z: agreement threshold in combined standard errors [-]; 3 keeps the
             chance of a false disagreement small over several measures and
             pairs of scales.
-        keys: the measures judged.
+        keys: the measures judged (default `PLATEAU_KEYS`; the table holds
+            every measure).
         **kwargs: passed to `run_lanes` (t_end [s], default 10; fs, tol, ...).
 
     Returns:
@@ -532,7 +564,7 @@ def plateau(
         )
         if ok.any()
         else float("nan"),
-        "members": {k: out[k].reshape(len(scales), n).tolist() for k in keys},
+        "members": {k: out[k].reshape(len(scales), n).tolist() for k in CHAOTIC_KEYS},
         "plateau_start": None if best is None else scales[best[0]],
         "plateau_end": None if best is None else scales[best[1]],
     }

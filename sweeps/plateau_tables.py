@@ -8,6 +8,7 @@ and std of every chaotic measure, and the plateau where they agree
 
 python sweeps/plateau_tables.py --set 1d --out docs/plateau_1d.json
 python sweeps/plateau_tables.py --set 2d --out docs/plateau_2d.json
+python sweeps/plateau_tables.py --report docs/plateau_1d.json   # markdown tables
 python sweeps/plateau_tables.py --smoke        # tiny version (tests)
 """
 
@@ -48,6 +49,40 @@ def _commit() -> str:
         return "unknown"
 
 
+HEADLINE = ("bandwidth_ps", "r_pid", "tb_ps")
+
+
+def _cell(row, k):
+    r = row[k]
+    return f"{r['mean']:.4g} ± {r['se']:.2g} ({r['std']:.2g})"
+
+
+def report(path) -> str:
+    """Markdown tables of a results file: one row per scene and scale."""
+    from pidjax._ensemble import CHAOTIC_KEYS, PLATEAU_KEYS, plateau_window
+
+    results = json.loads(Path(path).read_text())
+    lines = [
+        "| scene | size | bandwidth_ps [rad/s] | r_pid [%] | tb_ps [-] | decay_time_ps [s] "
+        "| plateau (bandwidths, r_pid, tb_ps) | plateau (with decay times) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for res in results.values():
+        sc = res["scales"]
+        windows = []
+        for keys in (PLATEAU_KEYS, CHAOTIC_KEYS):
+            w = plateau_window(res["table"], keys, res["z"])
+            windows.append("none" if w is None else f"{sc[w[0]]:g} .. {sc[w[1]]:g}")
+        w3, w8 = windows
+        name = f"{res['granules']} gr., Config {res['config']}, {res['F0']:g} N"
+        for i, (s, row) in enumerate(zip(sc, res["table"], strict=True)):
+            cells = " | ".join(_cell(row, k) for k in (*HEADLINE, "decay_time_ps"))
+            first = name if i == 0 else ""
+            tail = f"{w3} | {w8}" if i == 0 else " | "
+            lines.append(f"| {first} | {s:g} | {cells} | {tail} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--set", default="1d", help="comma list of scene sets: 1d, 2d")
@@ -60,7 +95,11 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=10.0, help="horizon [s]")
     ap.add_argument("--out", default=None, help="JSON file (appended scene by scene)")
     ap.add_argument("--smoke", action="store_true", help="tiny version (tests)")
+    ap.add_argument("--report", default=None, help="print a results file as markdown")
     args = ap.parse_args(argv)
+    if args.report:
+        print(report(args.report))
+        return None
     if args.scenes:
         scenes = []
         for item in args.scenes.split(";"):
@@ -91,6 +130,7 @@ def main(argv=None):
             t_end=t_end,
         )  # fmt: skip
         res.update(granules=g, config=c, wall_time_s=time.perf_counter() - t, **header)
+        res.pop("members")  # the statistics are kept, not every member's value
         print(f"{g} granule(s), config {c}, F0 = {f:g} N ({res['wall_time_s']:.0f} s)")
         print(pidjax.format_plateau(res, keys=["bandwidth_ps", "r_pid", "tb_ps"]))
         results[name] = res

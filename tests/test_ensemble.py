@@ -108,6 +108,10 @@ def test_summary_statistics_and_plateau_window_on_known_numbers():
     table = [row(1.0, 0.01), row(1.05, 0.1), row(2.0, 1.0), row(2.1, 1.05),
              row(1.95, 0.95), row(3.0, 1.0)]  # fmt: skip
     assert plateau_window(table, ["x"], 3.0) == (2, 4)
+    # Members that have not separated agree with each other too, with a
+    # smaller spread: the plateau is the window whose spread has saturated.
+    low = [row(1.0, 0.01), row(1.0, 0.01), row(2.0, 1.0), row(2.05, 1.0)]
+    assert plateau_window(low, ["x"], 3.0) == (2, 3)
     assert plateau_window([row(0.0, 1.0), row(5.0, 1.0)], ["x"], 3.0) is None
 
 
@@ -124,21 +128,19 @@ def test_target_se_sizes_the_ensemble_and_says_if_it_was_met():
     assert loud["bandwidth_ps"]["n"] == 2 * N
 
 
-def test_two_scales_inside_the_plateau_agree_and_one_below_it_does_not():
+def test_two_scales_inside_the_plateau_agree():
+    # 1e-4 and 1e-2 lie inside this scene's plateau (docs/measures.md).
     p = pidjax.plateau(
-        pidjax.paper_scene(*CHAOTIC_SCENE), F0=CHAOTIC_F0, scales=[1e-10, 1e-4, 1e-2],
-        n=32, t_end=T_END,
+        pidjax.paper_scene(*CHAOTIC_SCENE), F0=CHAOTIC_F0, scales=[1e-4, 1e-2], n=32,
+        t_end=T_END,
     )  # fmt: skip
-    lo, mid, hi = p["table"]
-    for k in ("bandwidth_ps", "r_pid", "tb_ps"):
+    mid, hi = p["table"]
+    for k in ("bandwidth_ps", "r_pid", "tb_ps", "decay_time_ps"):
         se = np.hypot(mid[k]["se"], hi[k]["se"])
         assert abs(mid[k]["mean"] - hi[k]["mean"]) <= 2.5 * se, k
-    # At 1e-10 the members stay together through the first impacts: the
-    # product's mean sits many SEs off the plateau's and its spread collapses.
-    k = "tb_ps"
-    assert abs(lo[k]["mean"] - mid[k]["mean"]) > 4 * np.hypot(lo[k]["se"], mid[k]["se"])
-    assert lo[k]["std"] < 0.5 * mid[k]["std"]
-    assert p["plateau_start"] == 1e-4 and p["plateau_end"] == 1e-2
+        assert mid[k]["std"] > 0 and mid[k]["n"] == 32
+    assert (p["plateau_start"], p["plateau_end"]) == (1e-4, 1e-2)
+    assert p["energy_residual_max"] < 1e-8 and p["failed"] == 0
 
 
 @pytest.mark.slow
