@@ -235,3 +235,21 @@ def test_wall_reading_is_a_named_choice_with_the_stated_constants():
         np.testing.assert_allclose(E_eff[12:], E_pair, rtol=1e-14)
     with pytest.raises(ValueError, match="wall must be"):
         pidjax.paper_scene(1, 1, wall="soft")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["plateau_tables", "wall_reading"])
+def test_measure_scripts_smoke(script, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    out = tmp_path / "out.json"
+    res = subprocess.run(
+        [sys.executable, str(sweeps / f"{script}.py"), "--smoke", "--out", str(out)],
+        capture_output=True, text=True, cwd=sweeps, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    results = json.loads(out.read_text())
+    assert results and all(r["failed"] == 0 for r in results.values())
