@@ -90,18 +90,19 @@ fig.savefig(FIG_DIR / "nb_01_quick_start.png", dpi=80)  # shown inline at the ce
 #
 # `metrics` gives the nonlinear RMS bandwidth, decay time and their product for
 # the PS (and the integrated system). `metrics_ensemble` reruns the scene with F0
-# perturbed by a relative 1e-10 and reports mean, standard deviation and range.
+# perturbed by a relative 1e-4 (on the plateau, docs/measures.md) and reports
+# mean, standard error, standard deviation and range.
 
 # %%
 m = pidjax.metrics(sol)
 ens = pidjax.metrics_ensemble(scene, F0=F0, n=N_ENSEMBLE, t_end=T_END)
 units = {"bandwidth_ps": "rad/s", "bandwidth_sys": "rad/s", "decay_time_ps": "s",
          "decay_time_sys": "s", "r_pid": "%", "r_ps": "%"}  # fmt: skip
-print(f"{'measure':16s} {'single run':>12s} {'mean':>12s} {'std':>10s}  unit")
+print(f"{'measure':16s} {'single run':>12s} {'mean':>12s} {'SE':>10s} {'std':>10s}  unit")
 for key, unit in units.items():
     e = ens[key]
     print(f"{key:16s} {float(m[key]):12.5g} {float(e['mean']):12.5g} "
-          f"{float(e['std']):10.2g}  {unit}")  # fmt: skip
+          f"{float(e['se']):10.2g} {float(e['std']):10.2g}  {unit}")  # fmt: skip
 print("time-bandwidth product (PS):", round(float(m["tb_ps"]), 4),
       " linear PS: exactly 1")  # fmt: skip
 print("failed ensemble members:", ens["failed"])
