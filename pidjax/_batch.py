@@ -17,9 +17,10 @@ Two batching modes (`mode=`):
 - `"vmap"`: lanes advance together in one vectorized loop per device, the
   classic JAX batch; worth it on accelerators.
 
-Ensembles: member k of a lane runs with `F0 * (1 + scale * xi_k)`, xi_0 = 0
-and xi_k standard normal (seeded): micro-perturbations that expose the chaos
-spread of every measure.
+Sweep ensembles (`ensemble_F0`): member k of a lane runs with
+`F0 * (1 + scale * xi_k)`, xi_0 = 0 and xi_k standard normal (seeded). The
+ensembles of `pidjax._ensemble` (`metrics_ensemble`, `plateau`) perturb any
+of several inputs and report standard errors.
 """
 
 from __future__ import annotations
@@ -61,7 +62,10 @@ def stack_scenes(scenes):
     return jtu.tree_map(lambda *xs: jnp.stack(xs), *scenes)
 
 
-def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope):
+def _lane(
+    scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope,
+    decay="last",
+):  # fmt: skip
     # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
     # which would stop the whole batch: the lane is marked INVALID_INPUT.
     bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1]))
@@ -77,7 +81,7 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
         max_steps=max_steps,
         check_inputs=False,
     )
-    out = metrics(sol, envelope=envelope)
+    out = metrics(sol, envelope=envelope, decay=decay)
     out["result"] = jnp.where(
         bad, INVALID_INPUT, _diffrax_compat.result_code(sol.stats.result)
     )
@@ -88,7 +92,10 @@ def _lane(scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, e
 
 
 @functools.lru_cache(maxsize=32)
-def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple):
+def _runner(
+    mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple,
+    decay: str = "last",
+):  # fmt: skip
     """The jitted per-device batch function for one static configuration (cached).
 
     `shapes` (scene kind, lanes per device, record length) is part of the key
@@ -98,7 +105,9 @@ def _runner(mode: str, solver: str, max_steps: int, envelope: str, shapes: tuple
     """
     del shapes
     lane = eqx.debug.assert_max_traces(
-        functools.partial(_lane, solver=solver, max_steps=max_steps, envelope=envelope),
+        functools.partial(
+            _lane, solver=solver, max_steps=max_steps, envelope=envelope, decay=decay
+        ),
         max_traces=1,
     )
 
@@ -132,6 +141,7 @@ def run_lanes(
     dtmin: float = 1e-14,
     max_steps: int = 4_000_000,
     envelope: str = "energy",
+    decay: str = "last",
     mode: str = "map",
     n_devices: int | None = None,
     pad_to: int | None = None,
@@ -145,6 +155,7 @@ def run_lanes(
         t_end, t0, fs, tol, solver, entry_fraction, dtmin, max_steps: as
             `simulate` (t_end [s], t0 [s], fs [Hz]).
         envelope: PS envelope of the bandwidth, as `metrics`.
+        decay: 1/e crossing of the decay times, "last" or "first" (`metrics`).
         mode: "map" (per-device loops) or "vmap" (vectorized lanes).
         n_devices: devices to shard lanes over (default: all local devices,
             capped at the lane count).
@@ -172,6 +183,8 @@ def run_lanes(
     """
     if mode not in ("map", "vmap"):
         raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
+    if decay not in ("last", "first"):
+        raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     if not isinstance(scenes, Scene1D | Scene2D):
         raise TypeError(
             f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
@@ -205,8 +218,8 @@ def run_lanes(
         )
         F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
     per = F0s.shape[0] // n_dev
-    kind = (type(scenes).__name__, scenes.radii.shape[1:])
-    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples))
+    kind = (type(scenes).__name__, scenes.radii.shape[1:], scenes.material.wall)
+    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples), decay)
     f = jnp.result_type(float)
     shared = (
         jnp.asarray(t0, f),
@@ -242,9 +255,11 @@ def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
 
 def _check_ensemble_args(*, F0, n, scale) -> None:
     """ValueError naming F0 (a finite positive force [N]), n (an integer >= 1)
-    or scale (finite, >= 0) of `metrics_ensemble`."""
+    or scale (finite, >= 0; None: the default size) of `metrics_ensemble`."""
     _require_count("n", n)
     _require_finite_positive("F0", F0)
+    if scale is None:  # the perturbation family's default size
+        return
     try:
         scale_c = float(scale)
     except (TypeError, ValueError):
@@ -255,50 +270,14 @@ def _check_ensemble_args(*, F0, n, scale) -> None:
         )
 
 
-def metrics_ensemble(
-    scene, *, F0, n: int = 8, scale: float = 1e-10, seed: int = 0, **kwargs
-) -> dict:
-    """Measures of an ensemble of micro-perturbed runs, with their spread.
+def metrics_ensemble(scene, *, F0, n: int = 8, scale=None, seed: int = 0, **kwargs):
+    """Measures of an ensemble of perturbed runs: `pidjax.metrics_ensemble`.
 
-    The dynamics is chaotic: a relative 1e-10 change in F0 moves a 10-s
-    bandwidth by about 0.2 % at 5 kN. This runs `n` members with
-    `F0 (1 + scale xi_k)` (member 0 unperturbed) and summarises each measure.
-
-    Args:
-        scene: a scene from `paper_scene` / `custom_scene`.
-        F0: shock amplitude [N].
-        n: ensemble size.
-        scale: relative size of the F0 perturbation [-].
-        seed: seed of the perturbations.
-        **kwargs: passed to `run_lanes` (t_end [s] is required; fs, tol, ...).
-
-    Returns:
-        `{key: {"mean", "std", "min", "max", "members"}}` for every key of
-        `pidjax.metrics` (numpy values; "members" has shape (n,)). Failed
-        members are excluded from the statistics and counted in
-        `{"failed": k}` under the key "failed".
-
-    Example:
-        >>> import jax; jax.config.update("jax_enable_x64", True)
-        >>> import pidjax
-        >>> e = pidjax.metrics_ensemble(pidjax.paper_scene(0), F0=5e3, n=2, t_end=10.0)
-        >>> round(float(e["bandwidth_ps"]["mean"]), 3)
-        1.265
+    Kept here for code that imports it from this module; the implementation,
+    arguments (F0 [N], n, scale, perturb, target_se, ...) and returned
+    statistics are those of `pidjax._ensemble.metrics_ensemble`.
     """
     _check_ensemble_args(F0=F0, n=n, scale=scale)
-    kwargs.setdefault("t_end", 10.0)
-    F0s = ensemble_F0(F0, n, scale, seed)
-    scenes = stack_scenes([scene] * n)
-    out = run_lanes(scenes, F0s, **kwargs)
-    ok = out["result"] == 0
-    summary = {"failed": int(np.sum(~ok))}
-    for k in METRIC_KEYS:
-        v = out[k][ok]
-        summary[k] = {
-            "mean": float(np.mean(v)) if v.size else np.nan,
-            "std": float(np.std(v, ddof=1)) if v.size > 1 else 0.0,
-            "min": float(np.min(v)) if v.size else np.nan,
-            "max": float(np.max(v)) if v.size else np.nan,
-            "members": out[k],
-        }
-    return summary
+    from ._ensemble import metrics_ensemble as _metrics_ensemble
+
+    return _metrics_ensemble(scene, F0=F0, n=n, scale=scale, seed=seed, **kwargs)
