@@ -88,11 +88,12 @@ class SamplingWarning(UserWarning):
 # Hertz's law assumes a contact radius a small against the radius: a =
 # sqrt(R_eff delta), so a / R = sqrt(delta / R) for a granule on a wall
 # (R_eff = R) and 0.71 sqrt(delta / R) for two equal granules. The usual
-# bound a / R <= 0.1 (Johnson, Contact Mechanics, Sect. 4.2: the half-space
-# and parabolic-profile approximations) is delta / R <= 1 %. Steel yields far
-# earlier (the mean Hertz pressure reaches the yield stress of a 1 GPa steel
-# near delta / R ~ 1e-4): the elastic law is then an idealisation, as in the
-# paper, and above 1 % even its geometry no longer holds.
+# bound a / R <= 0.1 (Johnson, Contact Mechanics, ch. 4: the half-space and
+# parabolic-profile approximations of Hertz theory) is delta / R <= 1 %.
+# Steel yields earlier (first yield at a peak pressure p0 = 2 E_eff a / (pi R)
+# of 1.6 Y: for Y = 1 GPa on a wall, a / R = 0.023, delta / R = 5e-4): the
+# elastic law is then an idealisation, as in the paper, and above 1 % even
+# its geometry no longer holds.
 HERTZ_STRAIN_LIMIT = 1e-2
 
 
