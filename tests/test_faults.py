@@ -112,7 +112,7 @@ def _ok_at(t0):
     return sol.ok, sol.ledger.E_in[-1]
 
 
-@pytest.mark.parametrize("wrap", ["jit", "vmap"])
+@pytest.mark.parametrize("wrap", ["jit", pytest.param("vmap", marks=slow)])
 def test_traced_t0_beyond_t_end_is_an_error(wrap):
     # Before: t0 = 0.5 s > t_end = 0.2 s under jit ran "successfully" with
     # E_in = 144 J, the pulse cut off at the horizon.
@@ -146,6 +146,10 @@ def test_traced_zero_clearance_fails_its_lane():
     out = pidjax.run_lanes(scenes, [5e3, 5e3], **LANE_KW)
     assert out["result"][0] == 0
     assert out["result"][1] == INVALID_INPUT
+
+
+@slow
+def test_traced_zero_clearance_is_an_error_in_simulate():
     with pytest.raises(Exception, match=r"container \(traced: d0"):
         jax.block_until_ready(
             jax.jit(lambda d: pidjax.simulate(pidjax.paper_scene(1, 1, d0=d), F0=5e3,
@@ -412,6 +416,27 @@ def test_interrupted_figure_leaves_no_truncated_file(tmp_path, monkeypatch):
     time_history(sol, path=png)
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pid.png"]
+
+
+def test_interrupted_animation_leaves_no_truncated_file(tmp_path, monkeypatch):
+    # The GIF is written through a temporary file too: interrupted before its
+    # rename, the target does not exist (before: written in place).
+    from pidjax.plotting import animate
+
+    sol = pidjax.simulate(pidjax.paper_scene(1, 2), F0=1e3, t_end=0.05, fs=2000.0)
+    anim = animate(sol, None, max_frames=3)
+
+    def killed(fd):
+        raise SystemExit(143)
+
+    monkeypatch.setattr(pidjax._atomic.os, "fsync", killed)
+    gif = tmp_path / "pid.gif"
+    with pytest.raises(SystemExit):
+        anim.save(gif)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    anim.save(gif)
+    assert gif.read_bytes()[:6] == b"GIF89a"
 
 
 def test_interrupted_optimize_history_says_partial(tmp_path, monkeypatch):
