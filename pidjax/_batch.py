@@ -41,8 +41,6 @@ from ._integrate import (
     _input_flags,
     _output_channels,
     _ps_frequency,
-    _require_count,
-    _require_finite_positive,
     _solve,
     _warn_if_strained,
 )
@@ -253,23 +251,6 @@ def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
     return float(F0) * (1.0 + scale * xi)
 
 
-def _check_ensemble_args(*, F0, n, scale) -> None:
-    """ValueError naming F0 (a finite positive force [N]), n (an integer >= 1)
-    or scale (finite, >= 0; None: the default size) of `metrics_ensemble`."""
-    _require_count("n", n)
-    _require_finite_positive("F0", F0)
-    if scale is None:  # the perturbation family's default size
-        return
-    try:
-        scale_c = float(scale)
-    except (TypeError, ValueError):
-        scale_c = float("nan")
-    if not (np.isfinite(scale_c) and scale_c >= 0):
-        raise ValueError(
-            f"scale must be a finite relative perturbation >= 0, got {scale!r}"
-        )
-
-
 def metrics_ensemble(scene, *, F0, n: int = 8, scale=None, seed: int = 0, **kwargs):
     """Measures of an ensemble of perturbed runs: `pidjax.metrics_ensemble`.
 
@@ -277,7 +258,6 @@ def metrics_ensemble(scene, *, F0, n: int = 8, scale=None, seed: int = 0, **kwar
     arguments (F0 [N], n, scale, perturb, target_se, ...) and returned
     statistics are those of `pidjax._ensemble.metrics_ensemble`.
     """
-    _check_ensemble_args(F0=F0, n=n, scale=scale)
     from ._ensemble import metrics_ensemble as _metrics_ensemble
 
     return _metrics_ensemble(scene, F0=F0, n=n, scale=scale, seed=seed, **kwargs)

@@ -40,6 +40,7 @@ import equinox as eqx
 import numpy as np
 
 from ._batch import run_lanes, stack_scenes
+from ._integrate import _moves_at_start, _require_count, _require_finite_positive
 from ._metrics import METRIC_KEYS
 from ._scene import OVERLAP_TOL, Scene1D, _check_layout
 
@@ -108,18 +109,8 @@ def _check_perturb(perturb, size) -> float:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"scale must be a finite number >= 0, got {size!r}") from exc
     if not math.isfinite(size_f) or size_f < 0:
-        raise ValueError(f"scale must be finite and >= 0, got {size!r}")
+        raise ValueError(f"scale must be a finite number >= 0, got {size!r}")
     return size_f
-
-
-def _check_count(name, value, minimum=1) -> int:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | np.integer)
-        or value < minimum
-    ):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def _project_layout(pos, radii, box, iters: int = 500):
@@ -167,7 +158,7 @@ def member_inputs(scene, F0, *, perturb: str = "F0", scale=None, n: int, seed: i
         `(scenes, F0s)`: a list of n scenes and an array of n amplitudes [N].
     """
     size = _check_perturb(perturb, scale)
-    n = _check_count("n", n)
+    n = _require_count("n", n)
     rng = np.random.default_rng(seed)
     F0 = float(F0)
     if perturb == "F0":
@@ -306,13 +297,15 @@ def metrics_ensemble(
         >>> round(float(e["bandwidth_ps"]["mean"]), 3), e["bandwidth_ps"]["n"]
         (1.265, 2)
     """
+    if F0 != 0 or not _moves_at_start(scene):  # F0 = 0: a bare collision
+        _require_finite_positive("F0", F0)
     size = _check_perturb(perturb, scale)
-    n = _check_count("n", n)
+    n = _require_count("n", n)
     if target_se is not None:
         t = float(target_se)
         if not (math.isfinite(t) and t > 0):
             raise ValueError(f"target_se must be a finite number > 0, got {target_se!r}")
-        cap = 8 * n if max_members is None else _check_count("max_members", max_members)
+        cap = 8 * n if max_members is None else _require_count("max_members", max_members)
         unknown = [k for k in target_keys if k not in METRIC_KEYS]
         if unknown:
             raise ValueError(f"target_keys: unknown measures {unknown}")
@@ -531,7 +524,7 @@ def plateau(
         _check_perturb(perturb, s)
     if any(b <= a for a, b in itertools.pairwise(scales)):
         raise ValueError(f"scales must be strictly increasing, got {scales}")
-    n = _check_count("n", n, minimum=2)
+    n = _require_count("n", n, minimum=2)
     if not (isinstance(z, int | float) and math.isfinite(z) and z > 0):
         raise ValueError(f"z must be a finite number > 0, got {z!r}")
     bad = [k for k in keys if k not in METRIC_KEYS]

@@ -32,6 +32,7 @@ MEASURES = {
     "max_overlap": ("m", "largest contact overlap at a step end"),
     "max_impact_speed": ("m/s", "largest closing speed at a contact onset"),
     "max_strain": ("1", "largest contact strain, overlap over the smallest granule radius"),
+    "n_members": ("1", "ensemble members that count (successful, finite)"),
     "ok": ("1", "the lane's solve succeeded (result code 0)"),
     "F0_lane": ("N", "shock amplitude of the lane (F0 with the member's perturbation)"),
 }

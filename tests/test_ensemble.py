@@ -83,7 +83,7 @@ def test_bad_perturbation_arguments_name_themselves():
     scene = pidjax.paper_scene(1, 1)
     with pytest.raises(ValueError, match="perturb must be one of"):
         pidjax.metrics_ensemble(scene, F0=100.0, perturb="colour")
-    with pytest.raises(ValueError, match="scale must be finite"):
+    with pytest.raises(ValueError, match="scale must be a finite number >= 0"):
         pidjax.metrics_ensemble(scene, F0=100.0, scale=-1.0)
     with pytest.raises(ValueError, match="target_se"):
         pidjax.metrics_ensemble(scene, F0=100.0, target_se=0.0)

@@ -361,8 +361,8 @@ def test_json_output_has_no_bare_nan(monkeypatch, capsys):
         return m
 
     monkeypatch.setattr(pidjax, "metrics", nan_metrics)
-    rc, out, _ = _main(["run", "--granules", "0", "--F0", "100", "--t-end", "1", "--json"],
-                       capsys)  # fmt: skip
+    rc, out, _ = _main(["run", "--granules", "0", "--F0", "100", "--t-end", "1", "--json",
+                        "--single"], capsys)  # fmt: skip
 
     def refuse(token):
         raise ValueError(f"not JSON: {token}")
