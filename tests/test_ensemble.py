@@ -89,7 +89,7 @@ def test_bad_perturbation_arguments_name_themselves():
         pidjax.metrics_ensemble(scene, F0=100.0, target_se=0.0)
     with pytest.raises(ValueError, match="scales must be strictly increasing"):
         pidjax.plateau(scene, F0=100.0, scales=[1e-4, 1e-6])
-    with pytest.raises(ValueError, match="n must be an integer >= 2"):
+    with pytest.raises(ValueError, match="n must be a positive integer >= 2"):
         pidjax.plateau(scene, F0=100.0, scales=[1e-4, 1e-3], n=1)
 
 
