@@ -18,7 +18,7 @@ import pytest
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 FAST = ["fig03", "fig04", "bench_vector_field"]
 SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling",
-        "bench_goal", "bench_core", "bench_grad_parts"]  # fmt: skip
+        "bench_goal", "bench_core", "bench_grad_parts", "bench_stacks"]  # fmt: skip
 
 
 def _run(name, tmp_path):
