@@ -39,6 +39,7 @@ def _value(d0, adjoint):
     return 1e6 * jnp.sum(sol.z**2), sol.stats.steps
 
 
+@pytest.mark.slow
 def test_few_save_checkpoints_give_forward_mode_derivative():
     d0 = jnp.asarray(4e-4)
     rev = jax.value_and_grad(
@@ -63,6 +64,7 @@ def test_bad_save_checkpoints():
             CheckpointAdjoint(save_checkpoints=bad)
 
 
+@pytest.mark.slow
 def test_reverse_mode_default_budget_is_its_checkpoints(monkeypatch):
     # checkpoints=None: one checkpoint per attempt and as many as the step
     # budget, min(max_steps, MAX_CHECKPOINTS), so that equinox need not sort

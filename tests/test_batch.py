@@ -114,6 +114,7 @@ _SWEEP_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_sweep_killed_three_times_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "sweep"
     script = tmp_path / "run.py"

@@ -14,11 +14,13 @@ was 3.9e-4 off central differences.
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from test_gradients import R_G, scene1_2d  # the single 2D granule
 
 import pidjax
 
 
+@pytest.mark.slow
 def test_vertical_motion_has_no_tangent_in_the_side_clearance():
     def run(d0):
         sol = pidjax.simulate_ad(

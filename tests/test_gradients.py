@@ -423,6 +423,7 @@ def test_fold_solve_matches_lapack_with_its_derivatives():
             assert np.max(np.abs(u - v)) <= 1e-13 * np.max(np.abs(v))
 
 
+@pytest.mark.slow
 def test_impulse_2d_field_is_the_physical_field_in_other_coordinates():
     # The impulse-corrected state is a change of variables, so the time
     # derivative of its map back, d/dt to_physical(yt) = J(yt) F_imp(yt), must

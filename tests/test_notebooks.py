@@ -68,10 +68,10 @@ def _execute(path: Path, env: dict) -> str:
     return "\n".join(parts)
 
 
-# 01 and 05 run by default; the other three (67 s of a 647-s default run on
-# 2 cores, by --durations) are slow, and `.ci/run` runs them in a
-# second pass after README's test command.
-DEFAULT_NOTEBOOKS = ("01_quick_start", "05_design")
+# Every notebook is slow (12-16 s each at smoke size, 2 cores): the default
+# run stays under 5 minutes, and `.ci/run` runs them all in a second pass
+# after README's test command.
+DEFAULT_NOTEBOOKS = ()
 
 
 @pytest.mark.parametrize(

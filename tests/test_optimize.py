@@ -284,6 +284,7 @@ def test_cli_optimize(tmp_path, capsys):
     assert res["start"] == back.settings["start"]
 
 
+@pytest.mark.slow
 def test_design_study_script_smoke(tmp_path):
     res = subprocess.run(
         [sys.executable, str(ROOT / "sweeps" / "optimize_clearance.py"), "--smoke",

@@ -41,6 +41,7 @@ def test_readme_starts_with_the_two_commands():
     )
 
 
+@pytest.mark.slow
 def test_readme_python_blocks_run(tmp_path, monkeypatch):
     blocks = _blocks("python")
     assert len(blocks) >= 2

@@ -128,6 +128,7 @@ def test_half_sine_closed_form_matches_solve_ivp():
     assert np.max(np.abs(z - ref)) < 1e-10 * np.max(np.abs(ref))
 
 
+@pytest.mark.slow
 def test_lawson8_converges_to_lawson5_on_the_stack():
     # The 8th-order Lawson pair against the default one at a tighter
     # tolerance, on the 3-granule stack before chaos separates runs (0.1 s):

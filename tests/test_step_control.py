@@ -104,6 +104,7 @@ def _kink_crossings(model, flat, ts, ys):
     return (ts[k + 1] - ts[k]) / (1e-4 * tc)
 
 
+@pytest.mark.slow
 def test_steps_land_on_the_friction_kink():
     # 3 granules, 0.3 s, lawson8: with rule 4 the step across N = 0 is about
     # the crossing step (measured median 1.0, 90 % <= 2.9); without, the
@@ -119,9 +120,10 @@ def test_steps_land_on_the_friction_kink():
     assert np.median(q0) > 10.0, np.quantile(q0, [0.5, 0.9])
 
 
-# The 3-granule case is slow (25 s); 2D lawson85 also runs in the hard cases
-# and the contact-physics tests, which take every solver.
-@pytest.mark.parametrize("n", [1, pytest.param(3, marks=pytest.mark.slow)])
+# Slow (22 s in 1D, 25 s in 2D); lawson85 also runs in the hard cases and
+# the contact-physics tests, which take every solver.
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [1, 3])
 def test_lawson85_agrees_with_lawson8(n):
     # The mixed solver against lawson8 at tol 1e-12, before chaos separates
     # runs (0.1 s): PS and granule velocities agree, the residual is small.

@@ -1,11 +1,10 @@
 """Every script in sweeps/ runs in --smoke mode (so the scripts cannot rot).
 
-The 1D figure scripts run in the default suite; the 2D ones (each compiles a
-new scene kind) are marked slow (`python -m pytest -m slow`), as are the two
-smokes that compile the most: bench_goal (87 s) and bench_ab's jvp run (77 s,
-by `--durations` on the default suite on a 2-core machine), and bench_core and
-bench_ab's simulate run (14 s each): `.ci/run` runs these benchmark smokes in a
-second pass after README's test command.
+The figure scripts and the benchmarks that compile the most are marked slow
+(`python -m pytest -m slow`; the 1D figures take 10-15 s each, bench_goal 87 s,
+bench_ab's jvp run 77 s, by `--durations` on a 2-core machine), so that the
+default run stays under 5 minutes; `.ci/run` runs them in a second pass after
+README's test command.
 """
 
 import json
@@ -16,9 +15,10 @@ from pathlib import Path
 import pytest
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-FAST = ["fig03", "fig04", "bench_vector_field"]
-SLOW = ["fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "bench_scaling",
-        "bench_goal", "bench_core", "bench_grad_parts", "bench_stacks"]  # fmt: skip
+FAST = ["bench_vector_field"]
+SLOW = ["fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11",
+        "bench_scaling", "bench_goal", "bench_core", "bench_grad_parts",
+        "bench_stacks"]  # fmt: skip
 
 
 def _run(name, tmp_path):
@@ -64,6 +64,7 @@ def test_bench_ab_smoke(run):
     assert ("jvp / simulate: base x" in res.stdout) == (run == "jvp"), res.stdout
 
 
+@pytest.mark.slow
 def test_bench_ensemble_smoke():
     """The ensemble benchmark prints one line per tolerance."""
     res = subprocess.run(
