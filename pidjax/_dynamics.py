@@ -257,8 +257,11 @@ class _ModelBase(eqx.Module):
         if s.n_granules == 0:
             return V / jnp.sqrt(s.ps.K / s.ps.m)
         E_eff = effective_modulus(s.material.E, s.material.nu)
-        R_w, m_w, E_w = wall_constants(s.material.wall, s.radii, s.masses, E_eff)
-        return jnp.min(hertz_max_overlap(m_w, R_w, E_w, V))
+        R_w, _, E_w = wall_constants(s.material.wall, s.radii, s.masses, E_eff)
+        # The granule's own mass, not the contact's reduced one: the scale the
+        # step control and its tolerances were measured with (a normaliser of
+        # errors, not the physics, which `_candidates` holds).
+        return jnp.min(hertz_max_overlap(s.masses, R_w, E_w, V))
 
     def energy_scale(self):
         """Kinetic energy of the whole system at the shock's velocity scale
