@@ -103,14 +103,18 @@ DEFAULT_SCALES = {
 def _check_perturb(perturb, size) -> float:
     if perturb not in PERTURBATIONS:
         raise ValueError(f"perturb must be one of {list(PERTURBATIONS)}, got {perturb!r}")
-    size = DEFAULT_SIZE[perturb] if size is None else size
+    return check_scale(DEFAULT_SIZE[perturb] if size is None else size)
+
+
+def check_scale(scale) -> float:
+    """`scale` as a float; ValueError naming it unless finite and >= 0."""
     try:
-        size_f = float(size)
+        scale_f = float(scale)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"scale must be a finite number >= 0, got {size!r}") from exc
-    if not math.isfinite(size_f) or size_f < 0:
-        raise ValueError(f"scale must be a finite number >= 0, got {size!r}")
-    return size_f
+        raise ValueError(f"scale must be a finite number >= 0, got {scale!r}") from exc
+    if not math.isfinite(scale_f) or scale_f < 0:
+        raise ValueError(f"scale must be a finite number >= 0, got {scale!r}")
+    return scale_f
 
 
 def _project_layout(pos, radii, box, iters: int = 500):

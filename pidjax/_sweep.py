@@ -44,6 +44,7 @@ import numpy as np
 
 from . import _atomic
 from ._batch import LANE_KEYS, _lanes_held, ensemble_F0, run_lanes, stack_scenes
+from ._ensemble import check_scale
 from ._integrate import (
     MAX_OUTPUT_BYTES,
     ContactStrainWarning,
@@ -505,12 +506,7 @@ def sweep(
     if ensemble < 1:
         raise ValueError(f"ensemble must be >= 1, got {ensemble}")
     _check_distinct(entries, F0)
-    try:
-        scale_c = float(scale)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"scale must be a finite number >= 0, got {scale!r}") from exc
-    if not np.isfinite(scale_c) or scale_c < 0:
-        raise ValueError(f"scale must be finite and >= 0, got {scale!r}")
+    check_scale(scale)
     if chunk_size is not None:
         _require_count("chunk_size", chunk_size)
     unknown = set(run_kw) - set(_RUN_DEFAULTS) - {
