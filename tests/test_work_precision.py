@@ -38,6 +38,10 @@ import pytest
 pytest.importorskip("numba")
 pytest.importorskip("scipy")
 
+# The benchmark's smoke run takes ~40 s of a 2-core default run: slow, and run
+# by `.ci/run`'s second pass.
+pytestmark = pytest.mark.slow
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPT = os.path.join(ROOT, "sweeps", "work_precision.py")
 
