@@ -16,7 +16,7 @@
 # (scenes x F0 x ensemble members) in one compilation per scene kind, writes it to
 # a folder in resumable chunks, and assembles a netCDF dataset `sweep.nc`. Here
 # we run a reduced version of each figure and read the results back from disk
-# with xarray, as a later session (or another machine) would.
+# with xarray, as a later run (or another machine) would.
 #
 # About a minute on a 2-core CPU; `PIDJAX_SMOKE=1` for a tiny version; the
 # key figure goes to `PIDJAX_FIG_DIR` (default `../docs/figures`).

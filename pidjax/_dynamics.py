@@ -416,7 +416,7 @@ class Model2D(_ModelBase):
     # the gradient solves (`make_model(..., tanh_exp=jnp.exp)`; the impulse
     # models read it too): under `jax.jvp` XLA recomputed the polynomial in
     # each consumer of its value and tangent, and the forward-mode 3-granule
-    # solve took x1.16 the time (`python sweeps/bench_ab.py a0e252c
+    # solve took x1.16 the time (`python benchmarks/bench_ab.py a0e252c
     # --granules 3 --t-end 0.3 --tols 1e-9 --run jvp`).
     tanh_exp: Callable = eqx.field(static=True, default=_fastmath.exp)
 
@@ -457,7 +457,7 @@ class Model2D(_ModelBase):
         # y, so both are written out instead of as (4, 2) @ (2, N) dots: the
         # same values, and `simulate` took x0.96 the time per attempt with the
         # same attempts (3 granules, lawson85, tol 1.5e-10, 2 s: `python
-        # sweeps/bench_ab.py 66acf0e --granules 3 --t-end 2 --tols 1.5e-10
+        # benchmarks/bench_ab.py 66acf0e --granules 3 --t-end 2 --tols 1.5e-10
         # --solver lawson85`).
         rx, ry = rel[:, 0], rel[:, 1]
         w_delta_dot = jnp.stack([-rx, rx, -ry, ry])  # (4, N), = normals @ rel.T

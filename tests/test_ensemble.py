@@ -244,7 +244,7 @@ def test_measure_scripts_smoke(script, tmp_path):
     import sys
     from pathlib import Path
 
-    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    sweeps = Path(__file__).resolve().parent.parent / "studies"
     out = tmp_path / "out.json"
     res = subprocess.run(
         [sys.executable, str(sweeps / f"{script}.py"), "--smoke", "--out", str(out)],

@@ -306,7 +306,7 @@ def test_single_granule_2d_matches_central_differences(name):
 
 @pytest.mark.slow
 def test_bench_grad_smoke(tmp_path):
-    script = Path(__file__).parents[1] / "sweeps" / "bench_grad.py"
+    script = Path(__file__).parents[1] / "benchmarks" / "bench_grad.py"
     out = subprocess.run(
         [sys.executable, str(script), "--smoke", "--out", str(tmp_path / "b.json")],
         capture_output=True,

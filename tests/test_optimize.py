@@ -287,7 +287,7 @@ def test_cli_optimize(tmp_path, capsys):
 @pytest.mark.slow
 def test_design_study_script_smoke(tmp_path):
     res = subprocess.run(
-        [sys.executable, str(ROOT / "sweeps" / "optimize_clearance.py"), "--smoke",
+        [sys.executable, str(ROOT / "studies" / "optimize_clearance.py"), "--smoke",
          "--out", str(tmp_path), "--seed0", "3"],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
@@ -312,7 +312,7 @@ def test_design_study_presets_keep_the_optimizer_within_a_quarter_of_the_grid():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
-        "optimize_clearance", ROOT / "sweeps" / "optimize_clearance.py"
+        "optimize_clearance", ROOT / "studies" / "optimize_clearance.py"
     )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -332,7 +332,7 @@ def test_design_study_presets_keep_the_optimizer_within_a_quarter_of_the_grid():
 @pytest.mark.slow
 def test_gradient_variance_script_smoke(tmp_path):
     res = subprocess.run(
-        [sys.executable, str(ROOT / "sweeps" / "gradient_variance.py"), "--smoke",
+        [sys.executable, str(ROOT / "studies" / "gradient_variance.py"), "--smoke",
          "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=900,
     )  # fmt: skip

@@ -1,4 +1,5 @@
-"""Every script in sweeps/ runs in --smoke mode (so the scripts cannot rot).
+"""Every script in sweeps/, benchmarks/ and studies/ runs in --smoke mode (so
+the scripts cannot rot).
 
 The figure scripts and the benchmarks that compile the most are marked slow
 (`python -m pytest -m slow`; the 1D figures take 10-15 s each, bench_goal 87 s,
@@ -14,18 +15,30 @@ from pathlib import Path
 
 import pytest
 
-SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+ROOT = Path(__file__).resolve().parent.parent
+FOLDERS = [ROOT / "sweeps", ROOT / "benchmarks", ROOT / "studies"]
+
+
+def script(name: str) -> Path:
+    """The script `name`.py in whichever of the script folders holds it."""
+    for folder in FOLDERS:
+        if (folder / f"{name}.py").exists():
+            return folder / f"{name}.py"
+    raise FileNotFoundError(f"{name}.py is in none of {[f.name for f in FOLDERS]}")
+
+
 FAST = ["bench_vector_field"]
 SLOW = ["fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11",
         "bench_scaling", "bench_goal", "bench_core", "bench_grad_parts",
-        "bench_stacks"]  # fmt: skip
+        "bench_stacks", "bench_sweep", "gradient_growth", "convergence"]  # fmt: skip
 
 
 def _run(name, tmp_path):
-    args = [sys.executable, str(SWEEPS / f"{name}.py"), "--smoke"]
-    if name.startswith("fig") or name == "bench_scaling":
+    path = script(name)
+    args = [sys.executable, str(path), "--smoke"]
+    if name.startswith("fig") or name in ("bench_scaling", "gradient_growth"):
         args += ["--out", str(tmp_path)]
-    res = subprocess.run(args, capture_output=True, text=True, cwd=SWEEPS, timeout=900)
+    res = subprocess.run(args, capture_output=True, text=True, cwd=path.parent, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     return res.stdout
 
@@ -56,8 +69,8 @@ def test_bench_ab_smoke(run):
     """The in-process A/B benchmark imports a git revision beside the tree;
     `--run jvp` also times `simulate` and prints the ratio to it."""
     res = subprocess.run(
-        [sys.executable, str(SWEEPS / "bench_ab.py"), "HEAD", "--smoke", "--run", run],
-        capture_output=True, text=True, cwd=SWEEPS, timeout=900,
+        [sys.executable, str(script("bench_ab")), "HEAD", "--smoke", "--run", run],
+        capture_output=True, text=True, cwd=ROOT / "benchmarks", timeout=900,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert "new / base: time x" in res.stdout
@@ -68,9 +81,21 @@ def test_bench_ab_smoke(run):
 def test_bench_ensemble_smoke():
     """The ensemble benchmark prints one line per tolerance."""
     res = subprocess.run(
-        [sys.executable, str(SWEEPS / "bench_ensemble.py"), "lawson5", "1e-8,1e-9",
+        [sys.executable, str(script("bench_ensemble")), "lawson5", "1e-8,1e-9",
          "--smoke"],
-        capture_output=True, text=True, cwd=SWEEPS, timeout=900,
+        capture_output=True, text=True, cwd=ROOT / "benchmarks", timeout=900,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count("lawson5 tol") == 2, res.stdout
+
+
+def test_every_script_has_a_smoke_test():
+    """A script that no test runs rots: each one in the script folders is
+    named by a test (here, or in the test file of the feature it measures)."""
+    tests = "".join(p.read_text() for p in (ROOT / "tests").glob("test_*.py"))
+    scripts = [p for f in FOLDERS for p in f.glob("*.py") if not p.name.startswith("_")]
+    assert len(scripts) > 20
+    missing = [
+        p.name for p in scripts if f'"{p.stem}"' not in tests and p.name not in tests
+    ]
+    assert not missing, f"scripts no test runs: {missing}"

@@ -1,10 +1,10 @@
 """The work-precision benchmark's smoke run and the accuracy claims it rests on.
 
-Runs `sweeps/work_precision.py --smoke --out TMP` in a subprocess (about 40 s on
+Runs `benchmarks/work_precision.py --smoke --out TMP` in a subprocess (about 40 s on
 the 2-core CI machine) and checks, from its JSON output:
 
 - physics cross-check: the independent numpy/numba implementation of the model
-  (`sweeps/_baselines.py`, written from the paper, sharing no code with
+  (`benchmarks/_baselines.py`, written from the paper, sharing no code with
   pidjax) agrees with pidjax on the PS velocity over the first 0.2 s of the
   1-granule Config 1, 5 kN case, and over the first 0.1 s of the 3-granule 2D
   case with friction, and on the final dissipation ledger;
@@ -43,7 +43,7 @@ pytest.importorskip("scipy")
 pytestmark = pytest.mark.slow
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPT = os.path.join(ROOT, "sweeps", "work_precision.py")
+SCRIPT = os.path.join(ROOT, "benchmarks", "work_precision.py")
 
 # Velocity agreement, max |z' - z'_pidjax| / max |z'_pidjax| over the window.
 VEL_TIGHT = 1e-7  # scipy DOP853 on the independent model, pidjax at tol <= 1e-11

@@ -8,7 +8,7 @@ package uses relative imports only), compiled first, then timed alternately,
 run by run, so the drift hits both alike. Prints, per tolerance, the medians,
 the step attempts, the time per attempt and the ratios new / base.
 
-    python sweeps/bench_ab.py HEAD~1 --granules 3 --t-end 2 --tols 1e-9,1e-10
+    python benchmarks/bench_ab.py HEAD~1 --granules 3 --t-end 2 --tols 1e-9,1e-10
 
 `--run simulate_ad` times the gradient solve's forward run instead
 (`pidjax.simulate_ad`, forward mode, r_pid of `metrics`), `--run jvp` its
@@ -16,7 +16,7 @@ value and forward-mode derivative in the clearance d0 (`jax.jvp`); both also
 time the working tree's `simulate` at the same tolerance in the same rounds
 and print the ratio to it (the cost of a value and gradient against a forward run).
 
-    python sweeps/bench_ab.py HEAD --granules 3 --t-end 0.3 --tols 1e-9 --run jvp
+    python benchmarks/bench_ab.py HEAD --granules 3 --t-end 0.3 --tols 1e-9 --run jvp
 """
 
 import argparse

@@ -9,7 +9,7 @@ each. Measured in one process, after compilation, medians of repeats:
 - vmap, 1 device: lanes advance together (every lane runs to the longest
   lane's step count); lane utilisation = mean lane attempts / max.
 
-    python sweeps/bench_sweep.py [--smoke] [--cpu-devices 2]
+    python benchmarks/bench_sweep.py [--smoke] [--cpu-devices 2]
 """
 
 import argparse

@@ -14,8 +14,8 @@ XLA's compile-time `memory_analysis()` of the jitted computation
 (arguments + outputs + temporaries: what the buffers need), not the process
 RSS. Prints a table; `--out` writes JSON.
 
-    python sweeps/bench_grad.py            # the table of docs/gradients.md
-    python sweeps/bench_grad.py --smoke    # tiny horizons (test_gradients.py)
+    python benchmarks/bench_grad.py            # the table of docs/gradients.md
+    python benchmarks/bench_grad.py --smoke    # tiny horizons (test_gradients.py)
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ compilation, accepted/rejected steps, impacts, steps per impact, the cost per
 step attempt and the energy residual, at the default tolerance and at tighter
 ones.
 
-    python sweeps/bench_core.py            # 5 repeats
-    python sweeps/bench_core.py --smoke    # 1 repeat, 1 s horizon
-    python sweeps/bench_core.py --granules 3 --t-end 2   # the 2D stack (Table 4)
+    python benchmarks/bench_core.py            # 5 repeats
+    python benchmarks/bench_core.py --smoke    # 1 repeat, 1 s horizon
+    python benchmarks/bench_core.py --granules 3 --t-end 2   # the 2D stack (Table 4)
 """
 
 import argparse

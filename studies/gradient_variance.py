@@ -16,8 +16,8 @@ Setting: 1 granule, Config 1, F0 = 5 kN, d0 = 0.4 mm, sigma = 0.05. Then the
 unbiasedness table at converged horizons: score vs FD (and pathwise for
 1 granule) for r_pid and bandwidth_ps, 1 granule (10 s) and 3 granules (5 s).
 
-python sweeps/gradient_variance.py            # full (~10 min on 2 cores)
-python sweeps/gradient_variance.py --smoke    # tiny (tests)
+python studies/gradient_variance.py            # full (~10 min on 2 cores)
+python studies/gradient_variance.py --smoke    # tiny (tests)
 
 Writes docs/figures/gradient_variance.png and docs/gradient_variance.json (or --out).
 """

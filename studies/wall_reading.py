@@ -5,8 +5,8 @@ default relative 1e-4) under each reading of `Material.wall`; prints mean ±
 SE (n) of the bandwidth, r_pid and T-B product, and writes JSON
 (docs/measures.md).
 
-python sweeps/wall_reading.py --out docs/wall_reading.json
-python sweeps/wall_reading.py --smoke      # tiny version (tests)
+python studies/wall_reading.py --out docs/wall_reading.json
+python studies/wall_reading.py --smoke      # tiny version (tests)
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue-5 goal ratios, timed round by round: the paper's scheme against pidjax.
+"""The speed goals, timed round by round: the paper's scheme against pidjax.
 
 `work_precision.py` times each setting in a block of its own, minutes apart
 from the paper's scheme; this machine's speed drifts by up to 1.7x over such
@@ -12,11 +12,11 @@ range of the per-round ratios.
 The pidjax settings: for 1 granule the matched ones of a work-precision run
 (`docs/work_precision.md`: the fastest at the paper's residual); for 3
 granules lawson85 at the largest tolerance whose residual stayed below the
-paper's over 8 shock amplitudes (`sweeps/bench_ensemble.py`), and lawson8 and
+paper's over 8 shock amplitudes (`benchmarks/bench_ensemble.py`), and lawson8 and
 lawson5 beside it; and the default, lawson5 at tol 1e-9.
 
-    python sweeps/bench_goal.py              # 7 rounds, ~3 min
-    python sweeps/bench_goal.py --smoke      # 1 round, short horizons (tests)
+    python benchmarks/bench_goal.py              # 7 rounds, ~3 min
+    python benchmarks/bench_goal.py --smoke      # 1 round, short horizons (tests)
 """
 
 from __future__ import annotations

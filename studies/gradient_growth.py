@@ -6,8 +6,8 @@ against central differences at two relative steps. Writes
 docs/figures/gradient_growth.png and docs/figures/gradient_growth.json, prints a
 table.
 
-    python sweeps/gradient_growth.py            # 12 horizons, 0.05 .. 10 s
-    python sweeps/gradient_growth.py --smoke    # 2 short horizons
+    python studies/gradient_growth.py            # 12 horizons, 0.05 .. 10 s
+    python studies/gradient_growth.py --smoke    # 2 short horizons
 """
 
 from __future__ import annotations

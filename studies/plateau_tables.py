@@ -6,10 +6,10 @@ initial granule positions displaced by an absolute one) and reports mean, SE
 and std of every chaotic measure, and the plateau where they agree
 (docs/measures.md).
 
-python sweeps/plateau_tables.py --set 1d --out docs/plateau_1d.json
-python sweeps/plateau_tables.py --set 2d --out docs/plateau_2d.json
-python sweeps/plateau_tables.py --report docs/plateau_1d.json   # markdown tables
-python sweeps/plateau_tables.py --smoke        # tiny version (tests)
+python studies/plateau_tables.py --set 1d --out docs/plateau_1d.json
+python studies/plateau_tables.py --set 2d --out docs/plateau_2d.json
+python studies/plateau_tables.py --report docs/plateau_1d.json   # markdown tables
+python studies/plateau_tables.py --smoke        # tiny version (tests)
 """
 
 from __future__ import annotations

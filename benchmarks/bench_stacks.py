@@ -5,8 +5,8 @@ forward solve in 1D and 2D, the 2D impulse formulation, a forward-mode and a
 reverse-mode derivative of r_pid in the clearance d0. Prints, per case, the
 first call (compile + run) and the median of `--reps` calls after it [s].
 
-    python sweeps/bench_stacks.py            # the table of docs/jax_stacks.md
-    python sweeps/bench_stacks.py --smoke    # short horizons, 1 repeat
+    python benchmarks/bench_stacks.py            # the table of docs/jax_stacks.md
+    python benchmarks/bench_stacks.py --smoke    # short horizons, 1 repeat
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ cost of `simulate` is made of: a Lawson Dormand-Prince step evaluates the
 interaction 6-7 times, the controller the gaps 2 times (2 + marches in
 free flight, where it marches towards the next onset).
 
-    python sweeps/bench_vector_field.py
+    python benchmarks/bench_vector_field.py
 """
 
 import argparse

@@ -15,8 +15,8 @@ alike), medians:
   impulse-corrected vector field (`ImpulseFlatModel2D`, with its friction
   impulses' linear system): the formulation's share.
 
-    python sweeps/bench_grad_parts.py              # 3 granules, 5 kN, 0.3 s
-    python sweeps/bench_grad_parts.py --smoke      # 0.02 s, 1 round
+    python benchmarks/bench_grad_parts.py              # 3 granules, 5 kN, 0.3 s
+    python benchmarks/bench_grad_parts.py --smoke      # 0.02 s, 1 round
 """
 
 from __future__ import annotations

@@ -28,11 +28,11 @@ constant-sigma starts stalled (docs/design.md).
 The optimizer seeds (`seed0` + start index) are held out: the settings were
 chosen in development runs with seeds 7-9, 17-19, 57-59 and 67-69.
 
-python sweeps/optimize_clearance.py            # full study (~6 min, 2 shared cores)
-python sweeps/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
-python sweeps/optimize_clearance.py --seed0 37 --out DIR  # a replicate, other seeds
-python sweeps/optimize_clearance.py --preset resolved --out DIR  # ~21 min
-python sweeps/optimize_clearance.py --preset chains --out DIR --seed0 77  # ~21 min
+python studies/optimize_clearance.py            # full study (~6 min, 2 shared cores)
+python studies/optimize_clearance.py --smoke    # tiny version (tests, < 60 s)
+python studies/optimize_clearance.py --seed0 37 --out DIR  # a replicate, other seeds
+python studies/optimize_clearance.py --preset resolved --out DIR  # ~21 min
+python studies/optimize_clearance.py --preset chains --out DIR --seed0 77  # ~21 min
 
 The `chains` preset runs two chains per start over d0 (`optimize_container`'s
 `chains`, `spread`: the answer the chain with the better last steps) and

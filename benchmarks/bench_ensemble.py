@@ -7,8 +7,8 @@ the mean and largest residual and the time per attempt (sequential runs: a
 rough figure), and, where the tolerances bracket it, the attempts at the
 largest residual `--at` (log-log interpolation).
 
-    python sweeps/bench_ensemble.py lawson85 1e-10,1.5e-10,2e-10
-    python sweeps/bench_ensemble.py lawson5 1e-9,1e-10 --granules 1 --t-end 10
+    python benchmarks/bench_ensemble.py lawson85 1e-10,1.5e-10,2e-10
+    python benchmarks/bench_ensemble.py lawson5 1e-9,1e-10 --granules 1 --t-end 10
 """
 
 import argparse

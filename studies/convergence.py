@@ -1,4 +1,4 @@
-"""Convergence of the measures in horizon and sampling rate (issue: defaults).
+"""Convergence of the measures in horizon and sampling rate.
 
 One run of 1 granule, Config 1, F0 = 5 kN over 20 s sampled at 8 kHz; the
 records of shorter horizons and lower rates are its truncations and
@@ -6,7 +6,7 @@ decimations (the save grid does not change the steps, so the trajectory is
 the same). Prints a markdown table of bandwidth_ps and decay_time_ps, and their
 change relative to the default (10 s, 2 kHz).
 
-    python sweeps/convergence.py [--smoke]
+    python studies/convergence.py [--smoke]
 """
 
 import argparse
