@@ -209,6 +209,113 @@ def _as_f(x) -> Array:
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
+def _granule_arrays(positions, radii, masses, container, velocities, spins):
+    """The layout's arrays as floats of consistent shapes, and its dimension:
+    `(ndim, positions, radii, masses, container, velocities, spins)`.
+    ValueError for ragged or mis-shaped input and mixed 1D/2D arguments."""
+    try:
+        positions = _as_f(positions)
+    except (TypeError, ValueError) as exc:  # ragged lists, non-numbers
+        raise ValueError(
+            f"positions must be an array of shape (N,) or (N, 2) [m], got {positions!r} "
+            f"({exc})"
+        ) from exc
+    if positions.ndim == 1:
+        ndim = 1
+    elif positions.ndim == 2 and positions.shape[1] == 2:
+        ndim = 2
+    else:
+        raise ValueError(
+            f"positions must have shape (N,) for 1D or (N, 2) for 2D, "
+            f"got shape {positions.shape}"
+        )
+    n = positions.shape[0]
+    radii = jnp.broadcast_to(_as_f(radii), (n,)) if jnp.ndim(radii) == 0 else _as_f(radii)
+    masses = (
+        jnp.broadcast_to(_as_f(masses), (n,)) if jnp.ndim(masses) == 0 else _as_f(masses)
+    )
+    if radii.shape != (n,):
+        raise ValueError(f"radii must be a scalar or shape ({n},), got shape {radii.shape}")
+    if masses.shape != (n,):
+        raise ValueError(
+            f"masses must be a scalar or shape ({n},), got shape {masses.shape}"
+        )
+    container = _as_f(container)
+    if ndim == 1 and container.shape not in ((), (1,)):
+        raise ValueError(
+            "container must be a scalar length d1 for 1D positions of shape (N,), "
+            f"got shape {container.shape} (mixed 1D/2D arguments)"
+        )
+    if ndim == 2 and container.shape != (2,):
+        raise ValueError(
+            "container must be (d1, d2) for 2D positions of shape (N, 2), "
+            f"got shape {container.shape} (mixed 1D/2D arguments)"
+        )
+    if velocities is None:
+        velocities = jnp.zeros_like(positions)
+    velocities = _as_f(velocities)
+    if velocities.shape != positions.shape:
+        raise ValueError(
+            f"velocities must have the shape of positions {positions.shape}, "
+            f"got {velocities.shape}"
+        )
+    if ndim == 1 and spins is not None:
+        raise ValueError("spins: a 1D scene has no rotation; pass spins only in 2D")
+    if ndim == 2:
+        spins = jnp.zeros((n,)) if spins is None else _as_f(spins)
+        if spins.shape != (n,):
+            raise ValueError(f"spins must have shape ({n},), got {spins.shape}")
+
+    return ndim, positions, radii, masses, container, velocities, spins
+
+
+def _ps_mass(radii, masses, container, positions, velocities, spins, *, M, K, C, E,
+             nu, alpha_n, mu, k_s):  # fmt: skip
+    """The PS mass `M - sum(masses)` [kg], after checking every size and
+    constant: finite, positive where the physics needs it, `nu` in (-1, 0.5),
+    granules lighter than M, and an underdamped PS."""
+    for name, val in (("radii", radii), ("masses", masses), ("container", container)):
+        _check_finite_positive(name, val)
+    for name, val in (("M", M), ("K", K), ("C", C), ("E", E), ("nu", nu)):
+        _check_scalar(name, val)
+    for name, val in (("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
+        _check_scalar(name, val)
+    for name, val in (("M", M), ("K", K), ("E", E)):
+        _check_finite_positive(name, val)
+    for name, val in (("C", C), ("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
+        _check_finite_positive(name, val, allow_zero=True)
+    _check_finite("positions", positions)
+    _check_finite("velocities", velocities)
+    if spins is not None:
+        _check_finite("spins", spins)
+    nu_c = _concrete(nu)
+    if nu_c is not None and not (np.isfinite(nu_c) and -1.0 < nu_c < 0.5):
+        raise ValueError(f"nu must be finite and in (-1, 0.5), got {nu!r}")
+    total, M_c = _concrete(jnp.sum(masses)), _concrete(M)
+    if total is not None and M_c is not None and total >= M_c:
+        raise ValueError(
+            f"masses: total granule mass {float(total)} kg must be below M = {M} kg"
+        )
+    m_ps = _as_f(M) - jnp.sum(masses)
+    ks, cs, ms = _concrete(K), _concrete(C), _concrete(m_ps)
+    if ks is not None and cs is not None and ms is not None and cs**2 >= 4 * ks * ms:
+        # Granules holding most of M, with a C that the whole mass M would
+        # keep underdamped: the cause is the little PS mass they leave.
+        if total is not None and total > 0.5 * M_c and cs**2 < 4 * ks * M_c:
+            raise ValueError(
+                f"masses: total granule mass {float(total)} kg leaves the PS a mass "
+                f"M - sum(masses) = {float(ms):.4g} kg, below C^2 / (4 K) = "
+                f"{float(cs**2 / (4 * ks)):.4g} kg, the least that keeps it underdamped "
+                f"(C = {C} N s/m, K = {K} N/m)"
+            )
+        raise ValueError(
+            f"C = {C} N s/m makes the PS critically or over-damped "
+            f"(C^2 >= 4 K m_ps, m_ps = M - sum(masses) = {float(ms):.4g} kg); "
+            "pidjax models an underdamped PS"
+        )
+    return m_ps
+
+
 def custom_scene(
     positions,
     radii,
@@ -264,98 +371,11 @@ def custom_scene(
         >>> s.n_granules, s.ndim
         (1, 1)
     """
-    try:
-        positions = _as_f(positions)
-    except (TypeError, ValueError) as exc:  # ragged lists, non-numbers
-        raise ValueError(
-            f"positions must be an array of shape (N,) or (N, 2) [m], got {positions!r} "
-            f"({exc})"
-        ) from exc
-    if positions.ndim == 1:
-        ndim = 1
-    elif positions.ndim == 2 and positions.shape[1] == 2:
-        ndim = 2
-    else:
-        raise ValueError(
-            f"positions must have shape (N,) for 1D or (N, 2) for 2D, "
-            f"got shape {positions.shape}"
-        )
-    n = positions.shape[0]
-    radii = jnp.broadcast_to(_as_f(radii), (n,)) if jnp.ndim(radii) == 0 else _as_f(radii)
-    masses = (
-        jnp.broadcast_to(_as_f(masses), (n,)) if jnp.ndim(masses) == 0 else _as_f(masses)
+    ndim, positions, radii, masses, container, velocities, spins = _granule_arrays(
+        positions, radii, masses, container, velocities, spins
     )
-    if radii.shape != (n,):
-        raise ValueError(f"radii must be a scalar or shape ({n},), got shape {radii.shape}")
-    if masses.shape != (n,):
-        raise ValueError(
-            f"masses must be a scalar or shape ({n},), got shape {masses.shape}"
-        )
-    container = _as_f(container)
-    if ndim == 1 and container.shape not in ((), (1,)):
-        raise ValueError(
-            "container must be a scalar length d1 for 1D positions of shape (N,), "
-            f"got shape {container.shape} (mixed 1D/2D arguments)"
-        )
-    if ndim == 2 and container.shape != (2,):
-        raise ValueError(
-            "container must be (d1, d2) for 2D positions of shape (N, 2), "
-            f"got shape {container.shape} (mixed 1D/2D arguments)"
-        )
-    if velocities is None:
-        velocities = jnp.zeros_like(positions)
-    velocities = _as_f(velocities)
-    if velocities.shape != positions.shape:
-        raise ValueError(
-            f"velocities must have the shape of positions {positions.shape}, "
-            f"got {velocities.shape}"
-        )
-    if ndim == 1 and spins is not None:
-        raise ValueError("spins: a 1D scene has no rotation; pass spins only in 2D")
-    if ndim == 2:
-        spins = jnp.zeros((n,)) if spins is None else _as_f(spins)
-        if spins.shape != (n,):
-            raise ValueError(f"spins must have shape ({n},), got {spins.shape}")
-
-    for name, val in (("radii", radii), ("masses", masses), ("container", container)):
-        _check_finite_positive(name, val)
-    for name, val in (("M", M), ("K", K), ("C", C), ("E", E), ("nu", nu)):
-        _check_scalar(name, val)
-    for name, val in (("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
-        _check_scalar(name, val)
-    for name, val in (("M", M), ("K", K), ("E", E)):
-        _check_finite_positive(name, val)
-    for name, val in (("C", C), ("alpha_n", alpha_n), ("mu", mu), ("k_s", k_s)):
-        _check_finite_positive(name, val, allow_zero=True)
-    _check_finite("positions", positions)
-    _check_finite("velocities", velocities)
-    if spins is not None:
-        _check_finite("spins", spins)
-    nu_c = _concrete(nu)
-    if nu_c is not None and not (np.isfinite(nu_c) and -1.0 < nu_c < 0.5):
-        raise ValueError(f"nu must be finite and in (-1, 0.5), got {nu!r}")
-    total, M_c = _concrete(jnp.sum(masses)), _concrete(M)
-    if total is not None and M_c is not None and total >= M_c:
-        raise ValueError(
-            f"masses: total granule mass {float(total)} kg must be below M = {M} kg"
-        )
-    m_ps = _as_f(M) - jnp.sum(masses)
-    ks, cs, ms = _concrete(K), _concrete(C), _concrete(m_ps)
-    if ks is not None and cs is not None and ms is not None and cs**2 >= 4 * ks * ms:
-        # Granules holding most of M, with a C that the whole mass M would
-        # keep underdamped: the cause is the little PS mass they leave.
-        if total is not None and total > 0.5 * M_c and cs**2 < 4 * ks * M_c:
-            raise ValueError(
-                f"masses: total granule mass {float(total)} kg leaves the PS a mass "
-                f"M - sum(masses) = {float(ms):.4g} kg, below C^2 / (4 K) = "
-                f"{float(cs**2 / (4 * ks)):.4g} kg, the least that keeps it underdamped "
-                f"(C = {C} N s/m, K = {K} N/m)"
-            )
-        raise ValueError(
-            f"C = {C} N s/m makes the PS critically or over-damped "
-            f"(C^2 >= 4 K m_ps, m_ps = M - sum(masses) = {float(ms):.4g} kg); "
-            "pidjax models an underdamped PS"
-        )
+    m_ps = _ps_mass(radii, masses, container, positions, velocities, spins,
+                    M=M, K=K, C=C, E=E, nu=nu, alpha_n=alpha_n, mu=mu, k_s=k_s)  # fmt: skip
     _check_layout(positions, radii, container, ndim=ndim)
     if wall not in ("granule", "rigid"):
         raise ValueError(f"wall must be 'granule' or 'rigid', got {wall!r}")
