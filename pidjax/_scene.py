@@ -414,29 +414,69 @@ TWO_GRANULE_GAPS = {
 ONE_GRANULE_GAPS = {1: (1.0, 1.0), 2: (2.0, 0.0), 3: (0.0, 2.0)}
 
 
-def _stack_layout(R, d0, dv, rows):
+# Readings of the missing figure of the Table 4 stacks
+# (docs/paper_reading.md#stacks); "groove" is the default.
+STACK_LAYOUTS = ("groove", "touching", "lattice")
+
+
+def _stack_rise(R, d0, layout):
+    """Height [m] between the centres of two successive rows of a stack."""
+    pitch = 2 * R + d0
+    if layout == "groove":
+        # A granule resting on two neighbours `pitch` apart.
+        return jnp.sqrt((2 * R) ** 2 - (pitch / 2) ** 2)
+    if layout == "touching":
+        # A granule resting on two touching neighbours.
+        return jnp.sqrt(3.0) * R
+    # "lattice": `2 R + d0` from each of the two below.
+    return jnp.sqrt(3.0) / 2 * pitch
+
+
+def _stack_layout(R, d0, dv, rows, layout="groove"):
     """Positions and container size of the Table 4 stacks (docs/paper_reading.md#stacks).
 
-    Bottom row touches the floor and both side walls with `d0` between
-    neighbours; each upper granule sits in the groove of the two below it; a
-    row of the same length as the bottom row (the 8-granule top row) is centred
-    the same way. `dv` separates the top row from the ceiling.
+    The container is the same for every reading: `d1 = 2 R n0 + (n0 - 1) d0`
+    (n0 granules in the bottom row) and `d2 = 2 R + (levels - 1) h + dv`, with
+    the groove row spacing `h = sqrt((2R)^2 - ((2R + d0)/2)^2)`. Every row is
+    centred along x, and the bottom row touches the floor.
+
+    - "groove": the bottom row touches both side walls with `d0` between
+      neighbours; each upper granule sits in the groove of the two below it
+      and touches both; a row as long as the bottom row (the 8-granule top
+      row) touches the side walls too. `dv` from the top row to the ceiling.
+    - "touching": the granules of a row touch each other, so the bottom row's
+      free length `(n0 - 1) d0` is split equally between the two side walls;
+      each upper granule sits in the groove of two touching granules below
+      (rows `sqrt(3) R` apart); the ceiling gap is `dv - (levels - 1)
+      (sqrt(3) R - h)`.
+    - "lattice": every pair of neighbours is `d0` apart, across rows too: the
+      rows of "groove", each upper granule `2 R + d0` from the two below it
+      (rows `(sqrt(3)/2) (2R + d0)` apart); the ceiling gap is
+      `dv - (levels - 1) ((sqrt(3)/2) (2R + d0) - h)`.
+
+    Returns:
+        positions (N, 2) [m], size (d1, d2) [m], and the ceiling gap [m].
     """
     n_bottom = rows[0]
     d1 = 2 * R * n_bottom + (n_bottom - 1) * d0
-    pitch = 2 * R + d0
-    # Height gained by a granule resting on two neighbours `pitch` apart.
-    rise = jnp.sqrt((2 * R) ** 2 - (pitch / 2) ** 2)
+    d2 = R + (len(rows) - 1) * _stack_rise(R, d0, "groove") + R + dv
+    pitch = 2 * R if layout == "touching" else 2 * R + d0
+    rise = _stack_rise(R, d0, layout)
     xs, ys = [], []
     for level, count in enumerate(rows):
         y = R + level * rise
-        offset = R + (n_bottom - count) * pitch / 2
+        # Centred, `d1 / 2 - (count - 1) pitch / 2`, in each reading's own
+        # closed form (the one docs/paper_reading.md states).
+        if layout == "touching":
+            offset = R + (n_bottom - 1) * d0 / 2 + (n_bottom - count) * R
+        else:
+            offset = R + (n_bottom - count) * pitch / 2
         for k in range(count):
             xs.append(offset + k * pitch)
             ys.append(y)
-    d2 = R + (len(rows) - 1) * rise + R + dv
     positions = jnp.stack([jnp.stack(xs), jnp.stack(ys)], axis=-1)
-    return positions, jnp.stack([d1, d2])
+    ceiling = d2 - (R + (len(rows) - 1) * rise) - R
+    return positions, jnp.stack([d1, d2]), ceiling
 
 
 def _check_stack_clearance(d0, R, n_granules) -> None:
@@ -450,7 +490,20 @@ def _check_stack_clearance(d0, R, n_granules) -> None:
         )
 
 
-def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs) -> Scene:
+def _check_stack_ceiling(ceiling, layout, n_granules, dv) -> None:
+    """ValueError if a reading leaves the top row above the ceiling."""
+    c = _concrete(ceiling)
+    if c is not None and c < 0:
+        raise ValueError(
+            f"dv = {float(_concrete(dv))} m is too small for layout {layout!r} of the "
+            f"{n_granules}-granule stack: its top row would overlap the ceiling by "
+            f"{-float(c):.3e} m (the container is the 'groove' reading's)"
+        )
+
+
+def paper_scene(
+    n_granules: int, config: int = 1, *, d0=None, dv=None, layout=None, **kwargs
+) -> Scene:
     """One of the paper's PS + PID scenes (Sect. 2, Tables 1-4; docs/paper_reading.md).
 
     Args:
@@ -459,7 +512,26 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             1 for the 3-, 5- and 8-granule stacks.
         d0: clearance [m] (default Table 3 / Table 4); may be a JAX scalar, so
             that sweeps vmap and differentiate over it.
-        dv: gap between the top row and the ceiling [m] (2D stacks only).
+        dv: gap between the top row and the ceiling [m] (2D stacks only); with
+            `d0` it sizes the container, `d2 = 2 R + (levels - 1) h + dv`.
+        layout: reading of the stacks' missing figure (2D stacks only; one of
+            `pidjax._scene.STACK_LAYOUTS`, default "groove";
+            docs/paper_reading.md#stacks).
+            Every reading has Table 4's container, `d1 = 2 R n0 + (n0 - 1) d0`
+            (n0 granules in the bottom row) and `d2` above with the groove row
+            spacing `h = sqrt((2R)^2 - ((2R + d0)/2)^2)`; every row is centred
+            along x, the bottom row touches the floor, nothing overlaps.
+            "groove": the bottom row touches both side walls, `d0` between
+            neighbours in a row, each upper granule in the groove of the two
+            below it (touching both), `dv` to the ceiling. "touching": the
+            granules of a row touch each other, the bottom row's free length
+            `(n0 - 1) d0` split equally between the side walls, each upper
+            granule in the groove of two touching ones (rows `sqrt(3) R`
+            apart); the ceiling gap is less than `dv`, by `(levels - 1)
+            (sqrt(3) R - h)`. "lattice": every pair of neighbours `d0` apart,
+            across rows too (the rows of "groove", rows `(sqrt(3)/2)
+            (2R + d0)` apart); the ceiling gap is less than `dv`, by
+            `(levels - 1) ((sqrt(3)/2) (2R + d0) - h)`.
         **kwargs: material and PS constants passed on to `custom_scene`
             (`E`, `nu`, `alpha_n`, `mu`, `k_s`, `M`, `K`, `C`, `wall`).
 
@@ -467,13 +539,19 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
         A `Scene1D` (n_granules <= 2) or `Scene2D`.
 
     Raises:
-        ValueError: for an unknown granule count or config, or bad values.
+        ValueError: for an unknown granule count, config or layout, a layout
+            for a 1D scene, or bad values.
 
     Example:
         >>> import pidjax
         >>> pidjax.paper_scene(1, config=2).positions.tolist()  # touching +x wall
         [0.0344]
     """
+    if layout is not None and n_granules not in _TABLE4:
+        raise ValueError(
+            f"layout: only the 2D stacks (3, 5, 8 granules) have a layout reading, "
+            f"got layout={layout!r} for {n_granules} granule(s)"
+        )
     if n_granules == 0:
         if d0 is not None or dv is not None:
             raise ValueError("d0, dv: the PID-less scene has no container")
@@ -515,6 +593,12 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             raise ValueError(
                 f"config must be 1 for the {n_granules}-granule stack, got {config!r}"
             )
+        layout = "groove" if layout is None else layout
+        if not isinstance(layout, str) or layout not in STACK_LAYOUTS:
+            raise ValueError(
+                f"layout must be one of {', '.join(map(repr, STACK_LAYOUTS))}, "
+                f"got {layout!r}"
+            )
         m, R, d0_default, dv_default, rows = _TABLE4[n_granules]
         d0 = d0_default if d0 is None else d0
         dv = dv_default if dv is None else dv
@@ -522,8 +606,12 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             _check_scalar(name, value)
             _check_finite_positive(name, value)
         _check_stack_clearance(d0, R, n_granules)
-        positions, size = _stack_layout(R, _as_f(d0), _as_f(dv), rows)
+        positions, size, ceiling = _stack_layout(R, _as_f(d0), _as_f(dv), rows, layout)
+        _check_stack_ceiling(ceiling, layout, n_granules, dv)
         if _concrete(d0) is None or _concrete(dv) is None:  # as for 1 and 2 granules
-            size = jnp.where((_as_f(d0) == 0) | (_as_f(dv) == 0), jnp.nan, size)
+            bad = (_as_f(d0) == 0) | (_as_f(dv) == 0)
+            if layout != "groove":  # a traced dv too small for the reading
+                bad = bad | (ceiling < 0)
+            size = jnp.where(bad, jnp.nan, size)
         return custom_scene(positions, R, m, size, **kwargs)
     raise ValueError(f"n_granules must be one of 0, 1, 2, 3, 5, 8; got {n_granules!r}")
