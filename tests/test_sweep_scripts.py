@@ -74,3 +74,24 @@ def test_bench_ensemble_smoke():
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count("lawson5 tol") == 2, res.stdout
+
+
+@pytest.mark.slow
+def test_layout_reading_smoke(tmp_path):
+    """The layout-reading study (studies/) writes one cell per reading, each
+    in Table 4's container (~45 s on a loaded 2-core machine: slow)."""
+    out = tmp_path / "layout.json"
+    script = SWEEPS.parent / "studies" / "layout_reading.py"
+    res = subprocess.run(
+        [sys.executable, str(script), "--smoke", "--out", str(out)],
+        capture_output=True, text=True, cwd=script.parent, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())
+    assert set(rows) == {"meta", "n3_groove", "n3_touching", "n3_lattice"}
+    sizes = {(r["geometry_m"]["d1"], r["geometry_m"]["d2"]) for k, r in rows.items()
+             if k != "meta"}  # fmt: skip
+    assert len(sizes) == 1
+    for k, r in rows.items():
+        if k != "meta":
+            assert r["failed"] == 0 and r["energy_residual_max"] < 1e-7
