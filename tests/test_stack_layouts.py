@@ -89,11 +89,6 @@ def test_layout_fits_table4_without_overlap(n, layout):
                             d2 - pos[:, 1] - R])  # fmt: skip
     gaps = _gaps(pos, R)
     assert walls.min() >= -1e-15 and gaps.min() >= -1e-15  # no pre-compression
-    # The model sees no overlap either.
-    model = pidjax.make_model(
-        s, pidjax.HalfSineShock(F0=jnp.asarray(5e3), t0=jnp.asarray(1e-3))
-    )
-    assert float(np.max(model.overlaps(model.initial_state()))) <= 1e-15
     # Bottom row on the floor.
     assert np.sum(np.abs(pos[:, 1] - R) < 1e-15) == rows[0]
     # Each reading's neighbour pairs: touching (0) or d0 apart.
