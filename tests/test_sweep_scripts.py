@@ -99,3 +99,24 @@ def test_every_script_has_a_smoke_test():
         p.name for p in scripts if f'"{p.stem}"' not in tests and p.name not in tests
     ]
     assert not missing, f"scripts no test runs: {missing}"
+
+
+@pytest.mark.slow
+def test_layout_reading_smoke(tmp_path):
+    """The layout-reading study (studies/) writes one cell per reading, each
+    in Table 4's container (~45 s on a loaded 2-core machine: slow)."""
+    out = tmp_path / "layout.json"
+    path = script("layout_reading")
+    res = subprocess.run(
+        [sys.executable, str(path), "--smoke", "--out", str(out)],
+        capture_output=True, text=True, cwd=path.parent, timeout=900,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())
+    assert set(rows) == {"meta", "n3_groove", "n3_touching", "n3_lattice"}
+    sizes = {(r["geometry_m"]["d1"], r["geometry_m"]["d2"]) for k, r in rows.items()
+             if k != "meta"}  # fmt: skip
+    assert len(sizes) == 1
+    for k, r in rows.items():
+        if k != "meta":
+            assert r["failed"] == 0 and r["energy_residual_max"] < 1e-7
