@@ -632,10 +632,15 @@ class ImpulseFlatModel2D(_ImpulseModel):
         return jax.flatten_util.ravel_pytree(out)[0]
 
 
-class TangentController(ContactAwareController):
+class TangentController(diffrax.AbstractAdaptiveStepSizeController):
     """The contact-aware controller, with step ends that move with contact events.
 
-    The base controller passes every step size through `stop_gradient`, so
+    It wraps a `ContactAwareController` (as diffrax's
+    `ClipStepSizeController` wraps another), which chooses every step; this
+    one only moves the step ends' tangents and caps the learned entry and
+    exit fractions at `kappa_max`.
+
+    The contact-aware controller passes every step size through `stop_gradient`, so
     AD differentiates the numerical solution on a frozen step grid. Across
     an impact that is a poor derivative: a change of a parameter mostly
     shifts the impact in time, the tangent inside the contact is then about
@@ -665,15 +670,35 @@ class TangentController(ContactAwareController):
     fixed in time).
     """
 
+    controller: ContactAwareController
     kappa_max: float = 1e-4
     # False: step ends carry the last event's tangent, not the one ahead (for A/B
     # checks: it leaves d r_ps / d d0 of one 2D granule 1.6e-4 off).
     onset_ahead: bool = eqx.field(static=True, default=True)
 
+    @property
+    def rtol(self):
+        return self.controller.rtol
+
+    @property
+    def atol(self):
+        return self.controller.atol
+
+    @property
+    def norm(self):
+        return self.controller.norm
+
+    def wrap(self, direction):
+        return self
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        return self.controller.init(terms, t0, t1, y0, dt0, args, func, error_order)
+
     def adapt_step_size(
         self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
     ):
-        keep, tn, t_next, jump, state, result = super().adapt_step_size(
+        inner = self.controller
+        keep, tn, t_next, jump, state, result = inner.adapt_step_size(
             t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
         )
         yn = jtu.tree_map(lambda a, b: jnp.where(keep, a, b), y1_candidate, y0)
@@ -682,16 +707,17 @@ class TangentController(ContactAwareController):
             tn,
             yn,
             jax.lax.stop_gradient(t_next - tn),
-            self.overlap_floor,
-            self.speed_floor,
+            inner.overlap_floor,
+            inner.speed_floor,
             self.onset_ahead,
         )
         t_next = t_next + jnp.where(any_in, s_k - jax.lax.stop_gradient(s_k), 0.0)
-        t_next = jnp.where(tn < self.t_pulse, jax.lax.stop_gradient(t_next), t_next)
-        prev_inv, k_in, k_out, *rest = state
-        k_in = jnp.minimum(k_in, self.kappa_max)
-        k_out = jnp.minimum(k_out, self.kappa_max)
-        return keep, tn, t_next, jump, (prev_inv, k_in, k_out, *rest), result
+        t_next = jnp.where(tn < inner.t_pulse, jax.lax.stop_gradient(t_next), t_next)
+        state = state._replace(
+            kappa_in=jnp.minimum(state.kappa_in, self.kappa_max),
+            kappa_out=jnp.minimum(state.kappa_out, self.kappa_max),
+        )
+        return keep, tn, t_next, jump, state, result
 
 
 # How many step lengths ahead an event's tangent reaches the step ends while
@@ -778,15 +804,16 @@ def _solve_ad(
         fn = lambda t, y, a: y  # noqa: E731
     solver = LawsonDopri5()
     term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
-    cls = TangentController if track_events else ContactAwareController
     # Exact free flight (LawsonDopri5): after a zero-error step, or where every
     # contact is open, the next step goes straight to the next possible onset
     # (`ContactAwareController`), as in `simulate`.
-    extra = {"exact_free_flight": True}
+    controller = _make_controller(
+        model, flat, tol, t0, entry_fraction, dtmin, exact_free_flight=True
+    )
     if track_events:
-        extra["kappa_max"] = kappa_max
-        extra["onset_ahead"] = onset_ahead
-    controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin, cls, **extra)
+        controller = TangentController(
+            controller, kappa_max=kappa_max, onset_ahead=onset_ahead
+        )
     controller = _stop(controller)
     sol = diffrax.diffeqsolve(
         term,

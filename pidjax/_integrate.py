@@ -460,7 +460,8 @@ def _solution(sol, ys, flat, model, *, ts, F0, t0):
     """A `Solution` from a diffrax solution, its saved flat states `ys` (one
     row per sample time) and the contact-aware controller's final state."""
     states = jax.vmap(flat.unravel)(ys)
-    *_, impacts, max_overlap, max_speed = sol.controller_state
+    cs = sol.controller_state  # a `ControllerState`
+    impacts, max_overlap, max_speed = cs.impacts, cs.max_overlap, cs.max_speed
     stats = SolverStats(
         steps=sol.stats["num_accepted_steps"],
         rejected_steps=sol.stats["num_rejected_steps"],
