@@ -7,6 +7,8 @@ before use: `jax.config.update("jax_enable_x64", True)`.
 from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as _version
 
+from ._adjoints import CheckpointAdjoint as CheckpointAdjoint
+from ._adjoints import ForwardAdjoint as ForwardAdjoint
 from ._analysis import decay_time as decay_time
 from ._analysis import hilbert_envelope as hilbert_envelope
 from ._analysis import ps_energy_envelope as ps_energy_envelope
@@ -35,14 +37,6 @@ from ._ensemble import PLATEAU_KEYS as PLATEAU_KEYS
 from ._ensemble import format_plateau as format_plateau
 from ._ensemble import metrics_ensemble as metrics_ensemble
 from ._ensemble import plateau as plateau
-from ._gradients import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
-from ._gradients import CheckpointAdjoint as CheckpointAdjoint
-from ._gradients import ForwardAdjoint as ForwardAdjoint
-from ._gradients import MeasureGrad as MeasureGrad
-from ._gradients import gradient_growth as gradient_growth
-from ._gradients import measure_fn as measure_fn
-from ._gradients import measure_grad as measure_grad
-from ._gradients import simulate_ad as simulate_ad
 from ._integrate import INVALID_INPUT as INVALID_INPUT
 from ._integrate import SOLVERS as SOLVERS
 from ._integrate import ContactStrainWarning as ContactStrainWarning
@@ -51,6 +45,11 @@ from ._integrate import Solution as Solution
 from ._integrate import SolverStats as SolverStats
 from ._integrate import result_name as result_name
 from ._integrate import simulate as simulate
+from ._measure_grad import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
+from ._measure_grad import MeasureGrad as MeasureGrad
+from ._measure_grad import measure_fn as measure_fn
+from ._measure_grad import measure_grad as measure_grad
+from ._measure_grad import simulate_ad as simulate_ad
 from ._metrics import METRIC_KEYS as METRIC_KEYS
 from ._metrics import metrics as metrics
 from ._optimize import DesignHistory as DesignHistory
@@ -63,6 +62,7 @@ from ._scene import Scene1D as Scene1D
 from ._scene import Scene2D as Scene2D
 from ._scene import custom_scene as custom_scene
 from ._scene import paper_scene as paper_scene
+from ._studies import gradient_growth as gradient_growth
 from ._sweep import ChunkWarning as ChunkWarning
 from ._sweep import sweep as sweep
 

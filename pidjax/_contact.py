@@ -97,12 +97,14 @@ class NormalForce(eqx.Module):
     Attributes:
         total: `A delta^(3/2) + gamma delta'` [N] (zero out of contact).
         damping: `gamma delta'` [N].
+        elastic: `A delta^(3/2)` [N], the Hertz force.
         elastic_energy: `(2/5) A delta^(5/2)` [J] (Eq. 3).
         dissipation: dissipated power `gamma delta'^2` [W] (Eq. 5), >= 0.
     """
 
     total: Float[Array, "..."]
     damping: Float[Array, "..."]
+    elastic: Float[Array, "..."]
     elastic_energy: Float[Array, "..."]
     dissipation: Float[Array, "..."]
 
@@ -137,12 +139,27 @@ def normal_force(
     d32 = jnp.where(pos, safe * root, 0.0)
     gamma = alpha_n * jnp.sqrt(m_eff * A) * jnp.where(pos, jnp.sqrt(root), 0.0)
     damping = gamma * delta_dot
+    elastic = A * d32
     return NormalForce(
-        total=A * d32 + damping,
+        total=elastic + damping,
         damping=damping,
+        elastic=elastic,
         elastic_energy=0.4 * A * d32 * jnp.where(pos, delta, 0.0),
         dissipation=damping * delta_dot,
     )
+
+
+def damping_impulse(
+    delta: ArrayLike, A: ArrayLike, m_eff: ArrayLike, alpha_n: ArrayLike
+) -> Array:
+    """`Q = (4/5) gamma delta^(5/4)` of Eq. 2's damping [N s], with `gamma =
+    alpha_n sqrt(m_eff A)` [N s / m^(5/4)]: the damping force `gamma
+    delta^(1/4) delta'` is `dQ/dt` (zero out of contact). Arguments as
+    `normal_force`. The impulse-corrected velocities of the gradient solves
+    (`pidjax._impulse`) integrate it instead of the force, whose Jacobian is
+    unbounded at contact onset."""
+    gamma = alpha_n * jnp.sqrt(m_eff * A)
+    return 0.8 * gamma * _safe_pow(delta, 1.25)
 
 
 def friction_magnitude(

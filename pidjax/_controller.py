@@ -102,10 +102,12 @@ def first_root(x, rate, accel):
 
     Every event time of the step control is this root: the earliest possible
     onset of an open gap `g` closing at `w` with `|g''| <= a` is
-    `first_root(g, -w, -a)`, and the exit of a closed one (`g <= 0`)
-    separating at `r` with `g'' >= -a` is `first_root(-g, r, a)`. Written
-    as `2 x / (sqrt(D) - rate)`, `D = rate^2 - 2 accel x`: the root that has
-    no cancellation, also where `accel` vanishes.
+    `first_root(g, -w, -a)` (rule 2), and the predicted exit of a closed
+    contact (`g <= 0`) opening at `r > 0` with `g'' = a` is
+    `first_root(-g, -r, -a)`. Written as `2 x / (sqrt(D) - rate)`, `D =
+    rate^2 - 2 accel x`: the root without cancellation, finite where
+    `accel` vanishes. `pidjax._tangent._event_in_step` predicts events with
+    the same root.
     """
     disc = rate**2 - 2.0 * accel * x
     root = -rate + jnp.sqrt(jnp.where(disc > 0, disc, 0.0))
@@ -291,7 +293,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         tc_n = self._contact_time(jnp.abs(rn))  # exits and closing contacts
         separating = (~is_open) & (rn > 0) & ~resting
         accel = jnp.maximum((x.r1 - x.r0) / h, 0.0)  # separation accelerates
-        clip_off = self._exit_clip(gn, rn, accel, separating, kappa_out, tc_n)
+        clip_off = self._exit_clip(gn, rn, accel, kappa_out, tc_n)
         clip = jnp.minimum(
             jnp.where(is_open & ~resting, clip_on, jnp.inf),
             jnp.where(separating, clip_off, jnp.inf),
@@ -469,17 +471,16 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         """
 
         def onsets(g, w):
-            return jnp.where(is_open, _old_root(jnp.maximum(g, 0.0), w, a), jnp.inf)
+            return jnp.where(is_open, first_root(jnp.maximum(g, 0.0), -w, -a), jnp.inf)
 
-        step0 = jnp.where(is_open, _old_root(jnp.maximum(gn, 0.0), -rn, a), jnp.inf)
+        step0 = onsets(gn, -rn)
 
         def march(operands):
             yn, step0, a, dt, kappa_in = operands
             s = jnp.minimum(jnp.min(step0, initial=jnp.inf), dt)
             for _ in range(self.marches - 1):
                 g, r = model.contact_gaps(model.free_flow(yn, s))
-                w = -r
-                s = jnp.minimum(s + jnp.min(onsets(g, w), initial=jnp.inf), dt)
+                s = jnp.minimum(s + jnp.min(onsets(g, -r), initial=jnp.inf), dt)
             g, r = model.contact_gaps(model.free_flow(yn, s))
             w = -r
             t_onset = s + onsets(g, w)
@@ -492,13 +493,12 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         operands = jax.lax.stop_gradient((yn, step0, a, dt, kappa_in))
         return jax.lax.cond(no_onset, lambda _: jnp.full_like(gn, jnp.inf), march, operands)
 
-    def _exit_clip(self, gn, rn, accel, separating, kappa_out, tc_n):
+    def _exit_clip(self, gn, rn, accel, kappa_out, tc_n):
         """Exits [s]: the same delta^(1/4) singularity as onsets. Approach the
         predicted exit geometrically (each step at most `exit_fraction` of
         the time left), and cross only once the time left is below the
         learned exit step."""
-        root = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * gn, 0.0))
-        tau = -2.0 * gn / jnp.where(separating & (root > 0), root, 1.0)
+        tau = first_root(-gn, -rn, -accel)
         cross_ok = tau <= kappa_out * tc_n
         return jnp.where(cross_ok, tau + kappa_out * tc_n, self.exit_fraction * tau)
 
@@ -515,8 +515,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         d_k = _fastmath.power(jnp.maximum(self.kink_coeff * rn, _TINY), 0.8)
         g_s = gn + d_k  # < 0 while N > 0
         pre = separating & (self.kink_coeff > 0) & (g_s < 0)
-        root_s = rn + jnp.sqrt(jnp.maximum(rn**2 - 2.0 * accel * g_s, 0.0))
-        tau_s = -2.0 * g_s / jnp.where(pre & (root_s > 0), root_s, 1.0)
+        tau_s = first_root(-g_s, -rn, -accel)
         eps = self.kink_fraction * tc_n
         clip_k = jnp.where(tau_s <= eps, tau_s + eps, tau_s)
         return jnp.where(pre, clip_k, jnp.inf)
@@ -558,11 +557,6 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
 
 # Floor of the power's argument in rule 4 (`_kink_clip`): a zero rate has no kink.
 _TINY = 1e-300
-
-
-def _old_root(g, w, a):
-    root = w + jnp.sqrt(jnp.maximum(w**2 + 2.0 * a * g, 0.0))
-    return jnp.where(root > 0, 2.0 * g / jnp.where(root > 0, root, 1.0), jnp.inf)
 
 
 def _quantize(dt):

@@ -53,48 +53,10 @@ from ._contact import (
     wall_constants,
 )
 from ._scene import Scene1D, Scene2D
-
-
-class State1D(eqx.Module):
-    """State of a 1D PS + PID (SI units).
-
-    Attributes:
-        z, z_dot: PS displacement [m] and velocity [m/s].
-        pos, vel: granule centres (lab frame) [m] and velocities [m/s], shape (N,).
-        E_in: input work of the shock [J].
-        P_ps: work done on the PS by the shock and the PID [J].
-        W_vis: energy dissipated by contact damping [J].
-    """
-
-    z: Float[Array, ""]
-    z_dot: Float[Array, ""]
-    pos: Float[Array, " granules"]
-    vel: Float[Array, " granules"]
-    E_in: Float[Array, ""]
-    P_ps: Float[Array, ""]
-    W_vis: Float[Array, ""]
-
-
-class State2D(eqx.Module):
-    """State of a 2D PS + PID (SI units).
-
-    Attributes:
-        z, z_dot: PS displacement [m] and velocity [m/s].
-        pos, vel: granule centres (lab frame) [m], velocities [m/s], shape (N, 2).
-        spin: granule angular velocities [rad/s], shape (N,).
-        E_in, P_ps, W_vis: as `State1D` [J].
-        W_f: energy dissipated by friction [J].
-    """
-
-    z: Float[Array, ""]
-    z_dot: Float[Array, ""]
-    pos: Float[Array, "granules 2"]
-    vel: Float[Array, "granules 2"]
-    spin: Float[Array, " granules"]
-    E_in: Float[Array, ""]
-    P_ps: Float[Array, ""]
-    W_vis: Float[Array, ""]
-    W_f: Float[Array, ""]
+from ._state import Contacts1D as Contacts1D
+from ._state import Contacts2D as Contacts2D
+from ._state import State1D as State1D
+from ._state import State2D as State2D
 
 
 class HalfSineShock(eqx.Module):
@@ -184,7 +146,7 @@ def assemble_contacts(per_contact, tangential, radii):
     Args:
         per_contact: (C, 2) vectors on the first body of each candidate
             contact (wall-major walls, then pairs i < j, as
-            `Model2D._candidates`), e.g. forces [N] or impulses [N s].
+            `Model2D.contacts`), e.g. forces [N] or impulses [N s].
         tangential: (C,) tangential magnitudes (friction [N] or its impulse
             [N s]), acting at the rim.
         radii: (N,) granule radii [m].
@@ -260,7 +222,7 @@ class _ModelBase(eqx.Module):
         R_w, _, E_w = wall_constants(s.material.wall, s.radii, s.masses, E_eff)
         # The granule's own mass, not the contact's reduced one: the scale the
         # step control and its tolerances were measured with (a normaliser of
-        # errors, not the physics, which `_candidates` holds).
+        # errors, not the physics, which `contacts` holds).
         return jnp.min(hertz_max_overlap(s.masses, R_w, E_w, V))
 
     def energy_scale(self):
@@ -296,13 +258,8 @@ class Model1D(_ModelBase):
             E_in=zero, P_ps=zero, W_vis=zero,
         )  # fmt: skip
 
-    def _candidates(self, y: State1D):
-        """Overlaps, overlap rates and constants of every potential contact.
-
-        Order: N left-wall contacts, N right-wall contacts, then the granule
-        pairs i < j. Returns (delta, delta_dot, A, m_eff, R_eff, n) with n the
-        pair normal (+1 when j is right of i).
-        """
+    def contacts(self, y: State1D) -> Contacts1D:
+        """Overlaps, overlap rates and constants of every potential contact."""
         s = self.scene
         R, m = s.radii, s.masses
         E_eff = effective_modulus(s.material.E, s.material.nu)
@@ -320,17 +277,19 @@ class Model1D(_ModelBase):
         R_eff = jnp.concatenate([R_w, R_w, R[i] * R[j] / (R[i] + R[j])])
         m_eff = jnp.concatenate([m_w, m_w, m[i] * m[j] / (m[i] + m[j])])
         A = hertz_constant(_contact_moduli(E_w, E_eff, 2, i.shape[0]), R_eff)
-        return delta, delta_dot, A, m_eff, R_eff, n
+        return Contacts1D(delta, delta_dot, A, m_eff, R_eff, n)
+
+    _candidates = contacts  # an alias, kept for callers of the private name
 
     def contact_gaps(self, y: State1D):
         """Gaps (negative overlaps) [m] and their rates [m/s] of every candidate."""
-        delta, delta_dot, *_ = self._candidates(y)
-        return -delta, -delta_dot
+        c = self.contacts(y)
+        return -c.delta, -c.delta_dot
 
     def contact_constants(self):
         """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
-        *_, A, m_eff, R_eff, _ = self._candidates(self.initial_state())
-        return m_eff, R_eff, _moduli_of(self.scene, 2)
+        c = self.contacts(self.initial_state())
+        return c.m_eff, c.R_eff, _moduli_of(self.scene, 2)
 
     def gap_acceleration_bound(self, y0, y1, h):
         """Bound on |gap''| of every candidate over the next step [m/s^2].
@@ -360,11 +319,11 @@ class Model1D(_ModelBase):
         """Shock, contact forces and ledger rates `g(t, y)`."""
         s = self.scene
         N = s.n_granules
-        delta, delta_dot, A, m_eff, _, n = self._candidates(y)
-        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        c = self.contacts(y)
+        nf = normal_force(c.delta, c.delta_dot, c.A, c.m_eff, s.material.alpha_n)
         f_left, f_right, f_pair = nf.total[:N], nf.total[N : 2 * N], nf.total[2 * N :]
         force = f_left - f_right
-        force = force - _pair_incidence(N).T @ (f_pair * n)
+        force = force - _pair_incidence(N).T @ (f_pair * c.n)
         F_d = jnp.sum(f_right - f_left)  # reaction of the granules on the walls
         F = self.shock(t)
         zero = jnp.zeros(())
@@ -378,13 +337,13 @@ class Model1D(_ModelBase):
     def pid_energy(self, y: State1D):
         """`E_PID`: kinetic plus elastic energy of the granules (Eq. 3) [J]."""
         s = self.scene
-        delta, delta_dot, A, m_eff, _, _ = self._candidates(y)
-        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        c = self.contacts(y)
+        nf = normal_force(c.delta, c.delta_dot, c.A, c.m_eff, s.material.alpha_n)
         return 0.5 * jnp.sum(s.masses * y.vel**2) + jnp.sum(nf.elastic_energy)
 
     def overlaps(self, y: State1D):
         """Overlap of every candidate contact [m] (negative: gap)."""
-        return self._candidates(y)[0]
+        return self.contacts(y).delta
 
     def momentum(self, y: State1D):
         """x-momentum of PS + granules [kg m/s]."""
@@ -400,7 +359,7 @@ class Model1D(_ModelBase):
         )  # fmt: skip
 
 
-# 2D walls, in the order of `Model2D._candidates`: outward normal (from the
+# 2D walls, in the order of `Model2D.contacts`: outward normal (from the
 # granule to the wall) and tangent t = perp(n) = (-n_y, n_x).
 _WALL_NORMALS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 _WALL_TANGENTS = np.stack([-_WALL_NORMALS[:, 1], _WALL_NORMALS[:, 0]], axis=1)
@@ -433,15 +392,9 @@ class Model2D(_ModelBase):
         """Moments of inertia `(2/5) m R^2` [kg m^2]."""
         return 0.4 * self.scene.masses * self.scene.radii**2
 
-    def _candidates(self, y: State2D):
+    def contacts(self, y: State2D) -> Contacts2D:
         """Every potential contact: 4 walls x N granules (left, right, floor,
-        ceiling; wall-major), then the pairs i < j.
-
-        Returns (delta, delta_dot, slip, normal (C, 2), tangent (C, 2),
-        A, m_eff, R_eff), normals pointing from the (first) granule to the
-        other body, slip the tangential velocity of the granule's contact point
-        relative to the other body's (Eq. 2).
-        """
+        ceiling; wall-major), then the pairs i < j (see `Contacts2D`)."""
         s = self.scene
         R, m = s.radii, s.masses
         d1, d2 = s.size[0], s.size[1]
@@ -484,17 +437,19 @@ class Model2D(_ModelBase):
         R_eff = jnp.concatenate([jnp.tile(R_w, 4), R[i] * R[j] / (R[i] + R[j])])
         m_eff = jnp.concatenate([jnp.tile(m_w, 4), m[i] * m[j] / (m[i] + m[j])])
         A = hertz_constant(_contact_moduli(E_w, E_eff, 4, i.shape[0]), R_eff)
-        return delta, delta_dot, slip, normal, tangent, A, m_eff, R_eff
+        return Contacts2D(delta, delta_dot, slip, normal, tangent, A, m_eff, R_eff)
+
+    _candidates = contacts  # an alias, kept for callers of the private name
 
     def contact_gaps(self, y: State2D):
         """Gaps (negative overlaps) [m] and their rates [m/s] of every candidate."""
-        delta, delta_dot, *_ = self._candidates(y)
-        return -delta, -delta_dot
+        c = self.contacts(y)
+        return -c.delta, -c.delta_dot
 
     def contact_constants(self):
         """(m_eff [kg], R_eff [m], E_eff [Pa]) of every candidate contact."""
-        *_, m_eff, R_eff = self._candidates(self.initial_state())
-        return m_eff, R_eff, _moduli_of(self.scene, 4)
+        c = self.contacts(self.initial_state())
+        return c.m_eff, c.R_eff, _moduli_of(self.scene, 4)
 
     def gap_acceleration_bound(self, y0, y1, h):
         """Bound on |gap''| of every candidate over the next step [m/s^2].
@@ -525,13 +480,13 @@ class Model2D(_ModelBase):
         """Shock, contact forces with friction, torques and ledger rates."""
         s = self.scene
         R = s.radii
-        delta, delta_dot, slip, normal, tangent, A, m_eff, _ = self._candidates(y)
-        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        c = self.contacts(y)
+        nf = normal_force(c.delta, c.delta_dot, c.A, c.m_eff, s.material.alpha_n)
         fr = friction_magnitude(
-            nf.total, slip, s.material.mu, s.material.k_s, self.tanh_exp
+            nf.total, c.slip, s.material.mu, s.material.k_s, self.tanh_exp
         )
         # Force on the first body of each contact: -N n - f t (Eq. 2).
-        force_c = -nf.total[:, None] * normal - fr[:, None] * tangent
+        force_c = -nf.total[:, None] * c.normal - fr[:, None] * c.tangent
         force, F_d, torque = assemble_contacts(force_c, fr, R)
         F = self.shock(t)
         zero = jnp.zeros(())
@@ -540,21 +495,21 @@ class Model2D(_ModelBase):
             pos=jnp.zeros_like(y.pos), vel=force / s.masses[:, None],
             spin=torque / self.inertia,
             E_in=F * y.z_dot, P_ps=(F + F_d) * y.z_dot,
-            W_vis=jnp.sum(nf.dissipation), W_f=jnp.sum(fr * slip),
+            W_vis=jnp.sum(nf.dissipation), W_f=jnp.sum(fr * c.slip),
         )  # fmt: skip
 
     def pid_energy(self, y: State2D):
         """`E_PID`: kinetic, rotational and elastic energy of the granules [J]."""
         s = self.scene
-        delta, delta_dot, _, _, _, A, m_eff, _ = self._candidates(y)
-        nf = normal_force(delta, delta_dot, A, m_eff, s.material.alpha_n)
+        c = self.contacts(y)
+        nf = normal_force(c.delta, c.delta_dot, c.A, c.m_eff, s.material.alpha_n)
         kin = 0.5 * jnp.sum(s.masses[:, None] * y.vel**2)
         rot = 0.5 * jnp.sum(self.inertia * y.spin**2)
         return kin + rot + jnp.sum(nf.elastic_energy)
 
     def overlaps(self, y: State2D):
         """Overlap of every candidate contact [m] (negative: gap)."""
-        return self._candidates(y)[0]
+        return self.contacts(y).delta
 
     def momentum(self, y: State2D):
         """x-momentum of PS + granules [kg m/s]."""

@@ -17,16 +17,24 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.tree_util as jtu
 import numpy as np
-from jaxtyping import Array, Float
 
-from . import _diffrax_compat
+from . import _adjoints, _diffrax_compat
+from ._adjoints import CheckpointAdjoint, adjoint_for
 from ._contact import hertz_constant
 from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
-from ._energy import Ledger, balance_residual, ledger_from_states
+from ._impulse import ImpulseFlatModel, ImpulseFlatModel2D
 from ._scene import OVERLAP_TOL, Scene1D, Scene2D
+from ._solution import HERTZ_STRAIN_LIMIT as HERTZ_STRAIN_LIMIT
+from ._solution import ContactStrainWarning as ContactStrainWarning
+from ._solution import Solution as Solution
+from ._solution import SolverStats as SolverStats
+from ._solution import _solution as _solution
+from ._solution import _warn_if_strained as _warn_if_strained
 from ._solver import LawsonDopri5, LawsonDopri8, LawsonDopri85
+from ._tangent import TangentController
 
 SOLVERS = ("lawson5", "lawson8", "lawson85", "dopri5", "tsit5", "dopri8")
 
@@ -85,43 +93,6 @@ class SamplingWarning(UserWarning):
     """The output grid (fs) is too coarse for the measures; the run is unaffected."""
 
 
-# Largest strain (overlap / radius) up to which Hertz theory is taken to hold.
-# Hertz's law assumes a contact radius a small against the radius: a =
-# sqrt(R_eff delta), so a / R = sqrt(delta / R) for a granule on a wall
-# (R_eff = R) and 0.71 sqrt(delta / R) for two equal granules. The usual
-# bound a / R <= 0.1 (Johnson, Contact Mechanics, ch. 4: the half-space and
-# parabolic-profile approximations of Hertz theory) is delta / R <= 1 %.
-# Steel yields earlier (first yield at a peak pressure p0 = 2 E_eff a / (pi R)
-# of 1.6 Y: for Y = 1 GPa on a wall, a / R = 0.023, delta / R = 5e-4): the
-# elastic law is then an idealisation, as in the paper, and above 1 % even
-# its geometry no longer holds.
-HERTZ_STRAIN_LIMIT = 1e-2
-
-
-class ContactStrainWarning(UserWarning):
-    """A contact went beyond the range of Hertz theory (largest overlap /
-    radius above `HERTZ_STRAIN_LIMIT`); the run integrated the law as given."""
-
-
-def _warn_if_strained(max_strain, stacklevel=3) -> None:
-    """One `ContactStrainWarning` if the largest strain of a run (or of any
-    lane, an array) exceeds `HERTZ_STRAIN_LIMIT`; nothing under a trace."""
-    try:
-        worst = float(np.nanmax(np.asarray(max_strain, dtype=float), initial=0.0))
-    except (TypeError, jax.errors.ConcretizationTypeError,
-            jax.errors.TracerArrayConversionError):  # fmt: skip
-        return
-    if worst > HERTZ_STRAIN_LIMIT:
-        warnings.warn(
-            f"the largest contact strain (overlap / radius) was {worst:.3g}, above "
-            f"{HERTZ_STRAIN_LIMIT:g}: Hertz theory no longer applies (contact "
-            "radius over a tenth of the granule's); the results integrate the "
-            "contact law beyond its range",
-            ContactStrainWarning,
-            stacklevel=stacklevel,
-        )
-
-
 def _ps_frequency(scene):
     """Largest undamped PS frequency `sqrt(K / m_ps) / (2 pi)` of a scene or of
     stacked scenes [Hz]; None if traced."""
@@ -150,70 +121,6 @@ def _moves_at_start(scene):
         return bool(_has_initial_motion(scene))
     except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
         return None
-
-
-class SolverStats(eqx.Module):
-    """Solver statistics of a run.
-
-    Attributes:
-        steps: accepted steps.
-        rejected_steps: rejected step attempts.
-        impacts: contact onsets (per contact; a granule hitting a wall is one).
-        max_overlap: largest overlap at a step end [m].
-        max_impact_speed: largest closing speed at an onset [m/s].
-        result: diffrax result code (`diffrax.RESULTS`).
-        max_strain: `max_overlap` over the smallest granule radius [-]
-            (the largest contact strain, exact for equal radii; Hertz
-            theory holds up to `HERTZ_STRAIN_LIMIT`, 1 %).
-    """
-
-    steps: Array
-    rejected_steps: Array
-    impacts: Array
-    max_overlap: Array
-    max_impact_speed: Array
-    result: diffrax.RESULTS
-    max_strain: Array
-
-
-class Solution(eqx.Module):
-    """A uniformly sampled run (SI units).
-
-    Attributes:
-        ts: sample times, shape (times,) [s].
-        z, z_dot: PS displacement [m] and velocity [m/s], shape (times,).
-        positions: granule centres, lab frame, shape (times, N) or (times, N, 2) [m].
-        velocities: granule velocities, same shape [m/s].
-        spins: granule angular velocities, shape (times, N) [rad/s]; None in 1D.
-        ledger: the energy ledger (Eq. 3-6).
-        stats: solver statistics and result code.
-        scene: the scene simulated.
-        F0: shock amplitude [N].
-        t0: shock duration [s].
-    """
-
-    ts: Float[Array, " times"]
-    z: Float[Array, " times"]
-    z_dot: Float[Array, " times"]
-    positions: Array
-    velocities: Array
-    spins: Array | None
-    ledger: Ledger
-    stats: SolverStats
-    scene: Scene1D | Scene2D
-    F0: Array
-    t0: Array
-
-    @property
-    def ok(self):
-        """True if the solve reached t_end successfully."""
-        return self.stats.result == diffrax.RESULTS.successful
-
-    @property
-    def energy_residual(self):
-        """Max over time of |E_in + E(0) - (E_PS + E_PID + W_PS + W_vis + W_f)|
-        / (E_in(t_end) + E(0)) [-] (`balance_residual`; E(0) = 0 from rest)."""
-        return balance_residual(self.ledger)
 
 
 def result_name(result) -> str:
@@ -322,8 +229,8 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, t_end=None):
 
 _PLAIN_AD_MESSAGE = (
     "simulate was differentiated (jax.grad / jax.jvp / jax.jacfwd) without "
-    "differentiable=: the fast solve's derivatives are wrong at contact onsets. "
-    "Pass differentiable='forward' (few inputs) or 'reverse' (many inputs), or "
+    "adjoint=: the fast solve's derivatives are wrong at contact onsets. "
+    "Pass adjoint='forward' (few inputs) or adjoint='reverse' (many inputs), or "
     "use pidjax.measure_grad"
 )
 
@@ -335,7 +242,7 @@ def _refuse_plain_ad(x):
     The fast solve steps through contact onsets on a grid that does not move
     with the inputs, so automatic differentiation through it runs and returns
     derivatives that can be wrong by orders of magnitude and even in sign; the
-    differentiable solves (`differentiable=`) carry the onsets' tangents.
+    differentiable solves (`adjoint=`) carry the onsets' tangents.
     Inputs that are not differentiated (symbolic-zero tangents) pass.
     """
     return x
@@ -407,6 +314,85 @@ def _solve(
     return _solution(sol, sol.ys, flat, model, ts=ts, F0=F0, t0=t0)
 
 
+def _stop(tree):
+    """`lax.stop_gradient` on the array leaves of a pytree, other leaves kept."""
+    return jtu.tree_map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
+
+
+@eqx.filter_jit
+def _solve_ad(
+    scene,
+    F0,
+    t0,
+    ts,
+    tol,
+    entry_fraction,
+    dtmin,
+    *,
+    max_steps,
+    adjoint,
+    formulation,
+    track_events=True,
+    kappa_max=1e-4,
+    onset_ahead=True,
+):
+    """`_solve` for differentiation: a chosen adjoint, formulation and controller.
+
+    Controller inputs are passed through `stop_gradient`; with
+    `track_events`, step ends carry only the tangents of event times
+    (`TangentController`).
+    """
+    model = make_model(scene, HalfSineShock(F0=F0, t0=t0), tanh_exp=jnp.exp)
+    flat, y0 = FlatModel.build(model)
+    if formulation == "impulse":
+        cls = ImpulseFlatModel if isinstance(scene, Scene1D) else ImpulseFlatModel2D
+        args, y0 = cls.build(model)
+        fn = lambda t, y, a: a.to_physical(y)  # noqa: E731
+    else:
+        args = flat
+        fn = lambda t, y, a: y  # noqa: E731
+    solver = LawsonDopri5()
+    term = diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+    # Exact free flight (LawsonDopri5): after a zero-error step, or where every
+    # contact is open, the next step goes straight to the next possible onset
+    # (`ContactAwareController`), as in `simulate`.
+    controller = _make_controller(
+        model, flat, tol, t0, entry_fraction, dtmin, exact_free_flight=True
+    )
+    if track_events:
+        controller = TangentController(
+            controller, kappa_max=kappa_max, onset_ahead=onset_ahead
+        )
+    controller = _stop(controller)
+    sol = diffrax.diffeqsolve(
+        term,
+        solver,
+        t0=ts[0],
+        t1=ts[-1],
+        dt0=None,
+        y0=y0,
+        args=args,
+        saveat=diffrax.SaveAt(
+            subs=[diffrax.SubSaveAt(ts=ts, fn=fn)], controller_state=True
+        ),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+        adjoint=adjoint,
+    )
+    # The run-time input checks of `simulate` (an optimiser may drive a traced
+    # clearance negative): an error naming the input, never a silent NaN.
+    # Checked on the output, not on y0 as `_solve` does: tying y0 to the check
+    # changes XLA's round-off, hence the adaptive grid, hence the pathwise
+    # derivative by ~2e-5 (measured on d r_ps / d E), and these solves exist
+    # for their derivatives.
+    flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1])
+    ys = eqx.branched_error_if(
+        sol.ys[0], jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES
+    )
+    return _solution(sol, ys, flat, model, ts=ts, F0=F0, t0=t0)
+
+
 def _controller_settings(model, solver_name):
     """The `ContactAwareController` fields a solver sets beyond the defaults:
     PI coefficients, exact free flight (Lawson solvers), and in 2D rule 4 and
@@ -453,36 +439,6 @@ def _make_controller(
         overlap_floor=1e-6 * model.length_scale(),
         entry_fraction=entry_fraction,
         dtmin=dtmin,
-    )
-
-
-def _solution(sol, ys, flat, model, *, ts, F0, t0):
-    """A `Solution` from a diffrax solution, its saved flat states `ys` (one
-    row per sample time) and the contact-aware controller's final state."""
-    states = jax.vmap(flat.unravel)(ys)
-    cs = sol.controller_state  # a `ControllerState`
-    impacts, max_overlap, max_speed = cs.impacts, cs.max_overlap, cs.max_speed
-    stats = SolverStats(
-        steps=sol.stats["num_accepted_steps"],
-        rejected_steps=sol.stats["num_rejected_steps"],
-        impacts=impacts,
-        max_overlap=max_overlap,
-        max_impact_speed=max_speed,
-        result=sol.result,
-        max_strain=max_overlap / jnp.min(model.scene.radii, initial=jnp.inf),
-    )
-    return Solution(
-        ts=ts,
-        z=states.z,
-        z_dot=states.z_dot,
-        positions=states.pos,
-        velocities=states.vel,
-        spins=getattr(states, "spin", None),
-        ledger=ledger_from_states(model, states),
-        stats=stats,
-        scene=model.scene,
-        F0=F0,
-        t0=t0,
     )
 
 
@@ -671,6 +627,10 @@ def simulate(
     allow_float32: bool = False,
     differentiable: str | None = None,
     max_output_bytes: float = MAX_OUTPUT_BYTES,
+    adjoint=None,
+    n_samples: int | None = None,
+    formulation: str | None = None,
+    track_events: bool = True,
 ) -> Solution:
     """Integrate the PS + PID response to the half-sine shock (Eq. 1-2).
 
@@ -707,22 +667,38 @@ def simulate(
         dtmin: smallest step [s]; a run that needs a smaller one fails with
             `diffrax.RESULTS.dt_min_reached`.
         max_steps: step budget; a run that exhausts it fails with
-            `diffrax.RESULTS.max_steps_reached` (with
-            `differentiable="reverse"` at most 2^17 attempts: see
-            `pidjax.simulate_ad`'s `checkpoints`).
+            `diffrax.RESULTS.max_steps_reached` (with `adjoint="reverse"` at
+            most 2^17 attempts: see `adjoint`).
         throw: raise `RuntimeError` if the solve failed (when not traced). With
             `throw=False` the result code is in `sol.stats.result` and `sol.ok`.
         allow_float32: permit float32 (not shown accurate; see README).
-        differentiable: None (the fast solve, which refuses to be
-            differentiated: `jax.grad`, `jax.jvp` or `jax.jacfwd` through it
-            raise a `TypeError` that says what to pass, since its derivatives
-            would be wrong at contact onsets), or "forward" / "reverse": solve
-            with `pidjax.simulate_ad` in that AD mode (derivatives checked
-            against finite differences; see `pidjax._gradients`).
+        differentiable: deprecated spelling of `adjoint` ("forward" or
+            "reverse"); it warns and will be removed.
         max_output_bytes: ceiling on the estimated output, `(t_end fs + 1)
             x channels x 8` bytes (channels: the state, the time and the
             ledger per sample) [bytes]; default `MAX_OUTPUT_BYTES`, 2 GiB. A
             larger grid is a ValueError naming fs, t_end and the size.
+        adjoint: how automatic differentiation runs through the solve.
+            None (default): the fast solve, which refuses to be
+            differentiated (`jax.grad`, `jax.jvp` or `jax.jacfwd` through it
+            raise a `TypeError` that says what to pass: its derivatives would
+            be wrong at contact onsets). "forward" (`jax.jvp` / `jax.jacfwd`,
+            `ForwardAdjoint`), "reverse" (`jax.grad` / `jax.vjp`,
+            `CheckpointAdjoint()`: one checkpoint per step attempt, and a step
+            budget of min(max_steps, 2^17)), or such an instance (e.g.
+            `CheckpointAdjoint(checkpoints=...)` for longer runs): the
+            differentiable solve, whose derivatives match central differences
+            (`pidjax._measure_grad`; the modes and their costs:
+            `pidjax._adjoints`). Differentiable solves use solver "lawson5".
+        n_samples: if given, `n_samples` samples evenly on [0, t_end]
+            instead of `fs`; with an `adjoint`, `t_end` may then be traced
+            (one compilation serves every horizon).
+        formulation: with an `adjoint` only: "impulse" (default: the
+            impulse-corrected velocities, bounded Jacobians at onset) or
+            "standard" (the raw velocities, as the fast solve).
+        track_events: with an `adjoint` only: step ends carry the tangents
+            of contact events (`TangentController`, default); False
+            differentiates on a frozen step grid.
 
     Returns:
         A `Solution` sampled at `fs` on [0, t_end].
@@ -734,7 +710,7 @@ def simulate(
             t_end <= t0; unknown solver; float32 without allow_float32; fewer
             than 2 samples; an output grid above max_output_bytes).
         TypeError: `scene` is not a scene; or the call is differentiated
-            without `differentiable=`.
+            without `adjoint=`.
         RuntimeError: the solve failed and `throw=True`.
         equinox's runtime error (raised when the compiled run starts, also
             inside jit / vmap / grad): traced values that validation could not
@@ -764,19 +740,30 @@ def simulate(
         )
     if not isinstance(scene, Scene1D | Scene2D):
         raise TypeError(f"scene must be a Scene1D or Scene2D, got {type(scene).__name__}")
-    n = _check_run_args(
-        F0=F0, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
-        entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
-        f_ps=_ps_frequency(scene), moving=_moves_at_start(scene),
-        channels=_output_channels(scene), max_output_bytes=max_output_bytes,
-    )  # fmt: skip
-    if differentiable is not None:
-        from ._gradients import _simulate_differentiable
-
-        return _simulate_differentiable(
-            scene, n=n, throw=throw, solver=solver, F0=F0, t_end=t_end, t0=t0,
-            tol=tol, mode=differentiable, entry_fraction=entry_fraction,
-            dtmin=dtmin, max_steps=max_steps,
+    adjoint = _check_adjoint(adjoint, differentiable, solver, formulation, track_events)
+    if n_samples is not None:
+        n_samples = _require_count("n_samples", n_samples, minimum=2)
+        t_end_c = _require_finite_positive("t_end", t_end)
+        if t_end_c is None and adjoint is None:
+            raise ValueError(
+                "t_end must be a concrete number for the fast solve (a traced "
+                "horizon needs adjoint= and n_samples=)"
+            )
+        # A traced horizon (None): the run-time checks see the rest.
+        fs = None if t_end_c is None else (n_samples - 1) / t_end_c
+    if fs is not None:
+        n = _check_run_args(
+            F0=F0, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
+            entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
+            f_ps=_ps_frequency(scene), moving=_moves_at_start(scene),
+            channels=_output_channels(scene), max_output_bytes=max_output_bytes,
+        )  # fmt: skip
+    n = n if n_samples is None else n_samples
+    if adjoint is not None:
+        return _simulate_adjoint(
+            scene, n=n, throw=throw, adjoint=adjoint, F0=F0, t_end=t_end, t0=t0,
+            tol=tol, entry_fraction=entry_fraction, dtmin=dtmin,
+            max_steps=max_steps, formulation=formulation, track_events=track_events,
         )  # fmt: skip
     ts = jnp.linspace(0.0, float(t_end), n)
     dtype = jnp.result_type(float)
@@ -798,6 +785,94 @@ def simulate(
     if throw:
         _raise_if_failed(sol, f" (max_steps={max_steps}); the Solution would be truncated")
     _warn_if_strained(sol.stats.max_strain)
+    return sol
+
+
+def _check_adjoint(adjoint, differentiable, solver, formulation, track_events):
+    """The adjoint of a `simulate` call (None: the fast solve), from `adjoint`
+    or the deprecated `differentiable`; ValueError naming a bad value."""
+    if differentiable is not None:
+        warnings.warn(
+            "simulate(differentiable=...) is deprecated: pass adjoint=... "
+            f"(adjoint={differentiable!r})",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        if adjoint is not None:
+            raise ValueError("pass adjoint= or differentiable=, not both")
+        adjoint = differentiable
+    if isinstance(adjoint, str):
+        if adjoint not in _adjoints.MODES:
+            raise ValueError(
+                f"adjoint must be one of {_adjoints.MODES}, None or a diffrax "
+                f"adjoint, got {adjoint!r}"
+            )
+        adjoint = adjoint_for(adjoint)
+    if adjoint is None:
+        if formulation is not None or track_events is not True:
+            raise ValueError(
+                "formulation and track_events apply to differentiable solves: "
+                "pass adjoint='forward' or 'reverse'"
+            )
+        return None
+    if not isinstance(adjoint, diffrax.AbstractAdjoint):
+        raise ValueError(
+            f"adjoint must be 'forward', 'reverse', None or a diffrax adjoint, "
+            f"got {adjoint!r}"
+        )
+    if solver != "lawson5":
+        raise ValueError(f"differentiable runs use solver='lawson5', got {solver!r}")
+    if formulation not in (None, "impulse", "standard"):
+        raise ValueError(
+            f"formulation must be 'impulse' or 'standard', got {formulation!r}"
+        )
+    return adjoint
+
+
+# What a reverse-mode run that exhausts its default budget is told.
+_BUDGET_HINT = (
+    " (reverse mode's step budget: %d attempts, one checkpoint each; for longer "
+    "runs pass adjoint=pidjax.CheckpointAdjoint(checkpoints=...), which "
+    "recomputes between checkpoints)"
+)
+
+
+def _simulate_adjoint(
+    scene, *, n, throw, adjoint, F0, t_end, t0, tol, entry_fraction, dtmin,
+    max_steps, formulation, track_events,
+):  # fmt: skip
+    """`simulate` with an adjoint: the differentiable solve (`_solve_ad`)."""
+    dtype = jnp.result_type(float)
+    ts = jnp.linspace(0.0, jnp.asarray(t_end, dtype), n)
+    cap = _adjoints.MAX_CHECKPOINTS
+    if isinstance(adjoint, CheckpointAdjoint) and adjoint.checkpoints is None:
+        # As many checkpoints as the step budget: with fewer, equinox sorts and
+        # gathers the whole checkpoint buffer after the forward pass (its slots
+        # may be out of order once steps outnumber them), ~30 ms at 2^17 slots
+        # however few steps were taken (measured; 1 granule, 0.05 s: 25.8 ->
+        # 6.6 ms, 21x -> 5.5x the values-only solve; 10 s: 5.4x -> 4.1x).
+        hints = {} if max_steps <= cap else {"max_steps_reached": _BUDGET_HINT % cap}
+        max_steps = min(max_steps, cap)
+        adjoint = CheckpointAdjoint(
+            checkpoints=max_steps, save_checkpoints=adjoint.save_checkpoints
+        )
+    else:
+        hints = {}
+    sol = _solve_ad(
+        scene,
+        jnp.asarray(F0, dtype),
+        jnp.asarray(t0, dtype),
+        ts,
+        jnp.asarray(tol, dtype),
+        jnp.asarray(entry_fraction, dtype),
+        jnp.asarray(dtmin, dtype),
+        max_steps=max_steps,
+        adjoint=adjoint,
+        formulation="impulse" if formulation is None else formulation,
+        track_events=track_events,
+    )
+    if throw:
+        _raise_if_failed(sol, hints=hints)
     return sol
 
 

@@ -1,4 +1,4 @@
-"""Reverse mode's adjoint (`pidjax._gradients.CheckpointAdjoint`) against forward mode.
+"""Reverse mode's adjoint (`pidjax.CheckpointAdjoint`) against forward mode.
 
 `CheckpointAdjoint` changes only how the inner loop that writes a step's
 samples is checkpointed. Where its backward pass must recompute (steps that
@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import pytest
 
 import pidjax
-from pidjax._gradients import CheckpointAdjoint, ForwardAdjoint, _solve_ad
+from pidjax._adjoints import CheckpointAdjoint, ForwardAdjoint
+from pidjax._integrate import _solve_ad
 
 T = 0.02  # s: 1 granule, 5 kN, a few impacts
 N_SAMPLES = 4001  # 5 us apart: many samples per step
@@ -71,12 +72,12 @@ def test_reverse_mode_default_budget_is_its_checkpoints(monkeypatch):
     # its checkpoint buffer. A run past that budget fails and says why, and
     # explicit checkpoints (recomputing between them) lift it. A small cap
     # here stands in for 2^17: 1 granule over 0.05 s takes ~800 attempts.
-    import pidjax._gradients as g
+    import pidjax._adjoints as adjoints
 
-    monkeypatch.setattr(g, "MAX_CHECKPOINTS", 300)
+    monkeypatch.setattr(adjoints, "MAX_CHECKPOINTS", 300)
     scene = pidjax.paper_scene(1, 1)
     kw = dict(F0=5e3, t_end=0.05, tol=1e-9)
     with pytest.raises(RuntimeError, match="reverse mode's step budget: 300"):
-        pidjax.simulate(scene, differentiable="reverse", **kw)
-    sol = pidjax.simulate_ad(scene, mode="reverse", checkpoints=300, **kw)
+        pidjax.simulate(scene, adjoint="reverse", **kw)
+    sol = pidjax.simulate(scene, adjoint=CheckpointAdjoint(checkpoints=300), **kw)
     assert bool(sol.ok) and int(sol.stats.steps) > 300

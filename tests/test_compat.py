@@ -89,7 +89,7 @@ def test_plain_autodiff_of_simulate_raises_and_says_what_to_pass():
 
     F0 = jnp.asarray(1e3)
     for transform in (jax.grad, jax.jacfwd, lambda f: lambda x: jax.jvp(f, (x,), (x,))):
-        with pytest.raises(TypeError, match="differentiable='forward'"):
+        with pytest.raises(TypeError, match="adjoint='forward'"):
             transform(r_pid)(F0)
     # Values alone, and derivatives of other inputs, are unaffected.
     assert np.isfinite(float(jax.jit(r_pid)(F0)))

@@ -23,9 +23,10 @@ import pidjax
 @pytest.mark.slow
 def test_vertical_motion_has_no_tangent_in_the_side_clearance():
     def run(d0):
-        sol = pidjax.simulate_ad(
-            scene1_2d(d0, 3e-3, 0.0), F0=5e3, t_end=0.05, tol=1e-11, n_samples=2001
-        )
+        sol = pidjax.simulate(
+            scene1_2d(d0, 3e-3, 0.0), F0=5e3, t_end=0.05, tol=1e-11, n_samples=2001,
+            adjoint="forward", throw=False,
+        )  # fmt: skip
         return sol.velocities[:, 0, :], sol.stats.impacts, sol.positions[:, 0, 1]
 
     (vel, impacts, y), (dvel, _, dy) = jax.jvp(

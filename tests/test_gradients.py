@@ -191,7 +191,7 @@ def test_jacfwd_through_simulate_differentiable(base1):
     def bw(d0):
         sol = pidjax.simulate(
             pidjax.paper_scene(1, 1, d0=d0), F0=P1["F0"], t_end=T1, tol=TOL,
-            differentiable="forward",
+            adjoint="forward",
         )  # fmt: skip
         return pidjax.metrics(sol)["bandwidth_ps"]
 
@@ -344,7 +344,7 @@ def _fold_jacobian(margin, monkeypatch):
     of a 3 m/s impact, sticking (zero slip, so sech^2 = 1)."""
     import jax
 
-    import pidjax._gradients as G
+    import pidjax._impulse as G
     from pidjax._contact import effective_modulus, hertz_max_overlap
     from pidjax._dynamics import HalfSineShock, make_model
 
@@ -373,7 +373,7 @@ def test_friction_impulses_do_not_fold(monkeypatch):
     # With B(Q) = Q the map u -> v has a negative eigenvalue at this state (it
     # folds: 3 granules at 1e5 N gave NaN); capped, every eigenvalue stays in
     # [1 - FOLD_MARGIN, 1].
-    import pidjax._gradients as G
+    import pidjax._impulse as G
 
     eig = np.linalg.eigvals(_fold_jacobian(G.FOLD_MARGIN, monkeypatch)).real
     assert eig.min() >= 1 - G.FOLD_MARGIN - 1e-12 and eig.max() <= 1 + 1e-12
@@ -382,7 +382,7 @@ def test_friction_impulses_do_not_fold(monkeypatch):
 
 def _fold_systems(n=10, count=6, seed=3):
     """Random `I - M^-1 S^T diag(b) S` with the fold factor at FOLD_MARGIN."""
-    import pidjax._gradients as G
+    import pidjax._impulse as G
 
     rng = np.random.default_rng(seed)
     out = []
@@ -404,7 +404,7 @@ def test_fold_solve_matches_lapack_with_its_derivatives():
     # worst fold factor the impulse cap allows.
     import jax
 
-    from pidjax._gradients import _fold_solve
+    from pidjax._impulse import _fold_solve
 
     for A, b in _fold_systems():
         ref = np.linalg.solve(A, b)
@@ -432,7 +432,7 @@ def test_impulse_2d_field_is_the_physical_field_in_other_coordinates():
     # sliding and sticking, walls and pairs), to round-off.
     import jax
 
-    import pidjax._gradients as G
+    import pidjax._impulse as G
     from pidjax._dynamics import FlatModel, HalfSineShock, make_model
 
     scene = pidjax.paper_scene(3, 1)
@@ -464,7 +464,7 @@ def test_impulse_2d_matches_simulate_at_fast_impacts():
     # ODE solution as `simulate` and keeps its ledger.
     scene = pidjax.paper_scene(3, 1)
     a = pidjax.metrics(pidjax.simulate(scene, F0=1e5, t_end=0.05, tol=1e-10))
-    sol = pidjax.simulate_ad(scene, F0=1e5, t_end=0.05, tol=1e-10)
+    sol = pidjax.simulate(scene, F0=1e5, t_end=0.05, tol=1e-10, adjoint="forward")
     b = pidjax.metrics(sol)
     assert bool(sol.ok) and int(b["impacts"]) == int(a["impacts"]) >= 40
     assert float(b["energy_residual"]) < 1e-9

@@ -304,12 +304,12 @@ def test_simulate_refuses_bad_max_steps(bad):
         pidjax.simulate(_scene1(), F0=100.0, t_end=0.05, fs=fs_for(0.05), max_steps=bad)
 
 
-@pytest.mark.parametrize("differentiable", [None, "forward"])
-def test_a_run_out_of_steps_raises_and_names_it(differentiable):
+@pytest.mark.parametrize("adjoint", [None, "forward"])
+def test_a_run_out_of_steps_raises_and_names_it(adjoint):
     # F0 = 5 kN over 0.05 s takes hundreds of steps; 20 cannot reach t_end.
     kw = dict(F0=5e3, t_end=0.05, fs=fs_for(0.05), max_steps=20)
-    if differentiable:
-        kw["differentiable"] = differentiable
+    if adjoint:
+        kw["adjoint"] = adjoint
     with pytest.raises(RuntimeError, match=r"simulate failed: max_steps_reached after"):
         pidjax.simulate(_scene1(), **kw)
     sol = pidjax.simulate(_scene1(), throw=False, **kw)
