@@ -109,7 +109,9 @@ def bench_case(name, t_end, reps, F0=5e3, tol=1e-9, smoke=False):
         return m["r_pid"], m["bandwidth_ps"], sol.stats.steps
 
     def ad_run(p):
-        sol = pidjax.simulate_ad(scene_fn(**p), F0=F0, t_end=t_end, tol=tol)
+        sol = pidjax.simulate(
+            scene_fn(**p), F0=F0, t_end=t_end, tol=tol, adjoint="forward", throw=False
+        )
         m = pidjax.metrics(sol)
         return m["r_pid"], m["bandwidth_ps"], sol.stats.steps
 

@@ -1,6 +1,6 @@
-"""Where the gradient solve's cost goes: `simulate_ad` by formulation and controller.
+"""Where the gradient solve's cost goes: `simulate(adjoint=...)` by formulation.
 
-Times the values-only runs of the gradient solve (`pidjax.simulate_ad`, no
+Times the values-only runs of the gradient solve (`pidjax.simulate(adjoint="forward")`, no
 derivative) on the 3-granule stack against `pidjax.simulate`, all compiled
 first and then timed in alternating rounds (the machine's drift hits all
 alike), medians:
@@ -57,7 +57,9 @@ def main(argv=None):
 
     def gradient_solve(kw):
         def run(F0):
-            sol = pidjax.simulate_ad(scene, F0=F0, t_end=t_end, tol=a.tol, **kw)
+            sol = pidjax.simulate(
+                scene, F0=F0, t_end=t_end, tol=a.tol, adjoint="forward", throw=False, **kw
+            )
             return sol.z[-1], sol.stats.steps
 
         return jax.jit(run)

@@ -47,7 +47,7 @@ def main(argv=None):
 
     def r_pid(d0, mode, t_end):
         sol = pidjax.simulate(
-            pidjax.paper_scene(1, 1, d0=d0), F0=5e3, t_end=t_end, differentiable=mode
+            pidjax.paper_scene(1, 1, d0=d0), F0=5e3, t_end=t_end, adjoint=mode
         )
         return pidjax.metrics(sol)["r_pid"]
 
@@ -63,7 +63,7 @@ def main(argv=None):
             pidjax.simulate(s3, F0=5e3, t_end=k * 2.0).z
         ),
         f"simulate_ad 3 granules {k * 0.3:g} s": lambda: (
-            pidjax.simulate_ad(s3, F0=5e3, t_end=k * 0.3).z
+            pidjax.simulate(s3, F0=5e3, t_end=k * 0.3, adjoint="forward", throw=False).z
         ),
         "jacfwd r_pid(d0) 1 granule 0.05 s": lambda: jf(d0),
         f"grad (reverse) r_pid(d0) 1 granule {k:g} s": lambda: jr(d0),
