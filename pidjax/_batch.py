@@ -15,7 +15,19 @@ Two batching modes (`mode=`):
   (every lane runs to the longest lane's step count, and the output buffer in
   the batched loop carry is copied at every step).
 - `"vmap"`: lanes advance together in one vectorized loop per device, the
-  classic JAX batch; worth it on accelerators.
+  classic JAX batch (`_solve(..., batched=True)`: the controller's and the
+  solver's conditionals skip their costly branch whenever no lane needs it,
+  `pidjax._lanes`); meant for accelerators.
+- `"auto"` (`pick_mode`): the faster of the two for the device platform, by
+  a rule from measurements (docs/batching.md). On CPU that is "map" at every
+  batch size measured (1-64 lanes of 1 and 3 granules; jax 0.4.31 and
+  0.12.1): a vmapped lane-step costs more than a lane-step of the loop (no
+  SIMD gain over lanes of a few contacts, both branches of every per-lane
+  choice), every lane waits for the slowest, and a step's samples are
+  written for as many samples as the lane with the most in that step. On
+  other platforms (GPU, TPU) "vmap" from 2 lanes per device: a loop of one
+  lane at a time leaves such a device idle (not measured here: no
+  accelerator was available).
 
 Sweep ensembles (`ensemble_F0`): member k of a lane runs with
 `F0 * (1 + scale * xi_k)`, xi_0 = 0 and xi_k standard normal (seeded). The
@@ -62,7 +74,7 @@ def stack_scenes(scenes):
 
 def _lane(
     scene, F0, t0, ts, tol, entry_fraction, dtmin, *, solver, max_steps, envelope,
-    decay="last",
+    decay="last", batched=False,
 ):  # fmt: skip
     # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
     # which would stop the whole batch: the lane is marked INVALID_INPUT.
@@ -78,6 +90,7 @@ def _lane(
         solver_name=solver,
         max_steps=max_steps,
         check_inputs=False,
+        batched=batched,
     )
     out = metrics(sol, envelope=envelope, decay=decay)
     out["result"] = jnp.where(
@@ -104,7 +117,12 @@ def _runner(
     del shapes
     lane = eqx.debug.assert_max_traces(
         functools.partial(
-            _lane, solver=solver, max_steps=max_steps, envelope=envelope, decay=decay
+            _lane,
+            solver=solver,
+            max_steps=max_steps,
+            envelope=envelope,
+            decay=decay,
+            batched=mode == "vmap",
         ),
         max_traces=1,
     )
@@ -116,6 +134,31 @@ def _runner(
         return jax.vmap(lambda s, f: lane(s, f, t0, ts, tol, entry, dtmin))(scenes, F0s)
 
     return jax.jit(per_device)
+
+
+MODES = ("map", "vmap", "auto")
+
+
+def pick_mode(mode: str = "auto", lanes_per_device: int = 1, platform: str | None = None):
+    """The batching mode `run_lanes` uses: `mode` itself if "map" or "vmap";
+    for "auto", the faster one for the platform (module docstring): "map" on
+    CPU, "vmap" elsewhere from 2 lanes per device.
+
+    Args:
+        mode: "map", "vmap" or "auto".
+        lanes_per_device: lanes each device runs at once [-].
+        platform: a JAX platform name ("cpu", "gpu", "tpu"...); default
+            that of the first local device.
+
+    Raises:
+        ValueError: an unknown mode.
+    """
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ValueError(f"mode must be 'map', 'vmap' or 'auto', got {mode!r}")
+    if mode != "auto":
+        return mode
+    platform = platform or jax.local_devices()[0].platform
+    return "map" if platform == "cpu" or lanes_per_device < 2 else "vmap"
 
 
 def _lanes_held(mode, n_lanes, pad_to, n_devices) -> int:
@@ -154,7 +197,8 @@ def run_lanes(
             `simulate` (t_end [s], t0 [s], fs [Hz]).
         envelope: PS envelope of the bandwidth, as `metrics`.
         decay: 1/e crossing of the decay times, "last" or "first" (`metrics`).
-        mode: "map" (per-device loops) or "vmap" (vectorized lanes).
+        mode: "map" (per-device loops), "vmap" (vectorized lanes) or
+            "auto" (`pick_mode`: the faster for the platform).
         n_devices: devices to shard lanes over (default: all local devices,
             capped at the lane count).
         pad_to: pad the batch to this many lanes (repeating the last one), so
@@ -179,8 +223,8 @@ def run_lanes(
             F0s must be a 1-D array with one finite positive force per lane).
         TypeError: `scenes` is not a stacked scene.
     """
-    if mode not in ("map", "vmap"):
-        raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ValueError(f"mode must be 'map', 'vmap' or 'auto', got {mode!r}")
     if decay not in ("last", "first"):
         raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     if not isinstance(scenes, Scene1D | Scene2D):
@@ -197,7 +241,10 @@ def run_lanes(
         entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
         lanes=int(scenes.ps.m.shape[0]), f_ps=_ps_frequency(scenes),
         channels=_output_channels(scenes), max_output_bytes=max_output_bytes,
-        copies=_lanes_held(mode, int(scenes.ps.m.shape[0]), pad_to, n_devices),
+        copies=_lanes_held(
+            pick_mode(mode, int(scenes.ps.m.shape[0])), int(scenes.ps.m.shape[0]),
+            pad_to, n_devices,
+        ),
     )  # fmt: skip
     for name, value in (("n_devices", n_devices), ("pad_to", pad_to)):
         if value is not None:
@@ -209,6 +256,7 @@ def run_lanes(
     n = F0s.shape[0]
     total = max(n, pad_to or 0)
     n_dev = min(n_devices or jax.local_device_count(), total)
+    mode = pick_mode(mode, -(-total // n_dev))
     pad = total - n + (-total) % n_dev
     if pad:  # repeat the last lane so every device gets the same count
         scenes = jtu.tree_map(

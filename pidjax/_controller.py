@@ -51,6 +51,7 @@ import jax.tree_util as jtu
 
 from . import _fastmath
 from ._contact import HERTZ_TIME, hertz_contact_time
+from ._lanes import lane_cond
 
 
 def _max_scaled(err, scales):
@@ -85,6 +86,9 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         land_first, land_short: a rejected entry whose retry would fly free
             for more than `land_first` of its in-contact part is retried to
             `land_short` of the way to the onset instead (rule 3).
+        batched: the controller runs on lanes batched by `jax.vmap`: its
+            conditionals skip their costly branch only where no lane needs
+            it (`pidjax._lanes.lane_cond`; the same steps lane by lane).
     """
 
     tol: jax.Array
@@ -100,6 +104,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     kink_coeff: jax.Array | None = None
     reject_order: float | None = None
     exact_free_flight: bool = False
+    batched: bool = False
     marches: int = 2
     kink_fraction: float = 1e-4
     land_first: float = 0.1
@@ -224,9 +229,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # The contact times matter only where a contact opened or closed
         # (most attempts lie inside a contact or in free flight: skip the power).
         speed_x = jax.lax.stop_gradient(jnp.where(onset, closing, rate))
-        tc_x = jax.lax.cond(
-            jnp.any(cross), lambda v: self._contact_time(v), jnp.ones_like, speed_x
-        )
+        cond = lane_cond if self.batched else jax.lax.cond
+        tc_x = cond(jnp.any(cross), lambda v: self._contact_time(v), jnp.ones_like, speed_x)
 
         # Rule 3: reject a step that went deep into a new contact.
         too_deep = onset & (t1 - t_x > 2.0 * kappa_in * tc_x)
@@ -325,9 +329,14 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         # the march, and carries no tangent.
         no_onset = dt <= jnp.min(step0, initial=jnp.inf)
         operands = jax.lax.stop_gradient((yn, step0, a, dt, kappa_in))
-        clip_on = jax.lax.cond(
-            no_onset, lambda _: jnp.full_like(gn, jnp.inf), march, operands
-        )
+        if self.batched:
+            clip_on = lane_cond(
+                ~no_onset, march, lambda _: jnp.full_like(gn, jnp.inf), operands
+            )
+        else:
+            clip_on = jax.lax.cond(
+                no_onset, lambda _: jnp.full_like(gn, jnp.inf), march, operands
+            )
         tc_n = self._contact_time(jnp.abs(rn))  # exits and closing contacts
         # Exits: the same delta^(1/4) singularity. Approach the predicted exit
         # geometrically (each step at most `exit_fraction` of the time left),

@@ -11,7 +11,10 @@ on Python 3.10-3.11 and diffrax >= 0.7.2 / equinox >= 0.13.8 on Python >=
 - `equinox.internal.nondifferentiable_backward`, which turns JAX's generic
   reverse-mode error into one that says what to pass;
 - the integer code of a `diffrax.RESULTS` item and the names of all items
-  (`EnumerationItem._value`, `Enumeration._name_to_item`).
+  (`EnumerationItem._value`, `Enumeration._name_to_item`);
+- `equinox.internal.unvmap_any` / `unvmap_all`, a predicate reduced over
+  every `jax.vmap` batch axis (the batched lanes' conditionals,
+  `pidjax._controller.lane_cond`).
 
 Each is wrapped here, checked once at import (`_check`), and exercised on
 both stacks by tests/test_compat.py. A diffrax or equinox release that
@@ -48,6 +51,8 @@ def _check():
                 hasattr(eqxi, "nondifferentiable_backward"),
             ),
             ("diffrax.RESULTS._name_to_item", hasattr(diffrax.RESULTS, "_name_to_item")),
+            ("equinox.internal.unvmap_any", hasattr(eqxi, "unvmap_any")),
+            ("equinox.internal.unvmap_all", hasattr(eqxi, "unvmap_all")),
             ("RESULTS item ._value", hasattr(diffrax.RESULTS.successful, "_value")),
         )
         if not ok
@@ -111,6 +116,17 @@ def checkpointed_loop(adjoint, *, checkpoints, save_checkpoints, **kwargs):
 def nondifferentiable_backward(tree, msg: str):
     """Identity that raises `msg` if reverse-mode differentiated."""
     return eqxi.nondifferentiable_backward(tree, msg=msg, symbolic=True)
+
+
+def unvmap_any(x):
+    """True where any element of `x` is true over every batch axis too (an
+    unbatched boolean scalar under `jax.vmap`)."""
+    return eqxi.unvmap_any(x)
+
+
+def unvmap_all(x):
+    """True where every element of `x` is true over every batch axis too."""
+    return eqxi.unvmap_all(x)
 
 
 def result_code(result):

@@ -37,9 +37,10 @@ import itertools
 import math
 
 import equinox as eqx
+import jax
 import numpy as np
 
-from ._batch import run_lanes, stack_scenes
+from ._batch import pick_mode, run_lanes, stack_scenes
 from ._integrate import _moves_at_start, _require_count, _require_finite_positive
 from ._metrics import METRIC_KEYS
 from ._scene import OVERLAP_TOL, Scene1D, _check_layout
@@ -279,15 +280,18 @@ def metrics_ensemble(
         return_first: also return member 0's `Solution` under "first"
             (batch="loop" only).
         **kwargs: passed to `run_lanes` / `simulate` (t_end [s], default 10;
-            fs, tol, ...; `envelope` goes to `metrics`).
+            fs, tol, ...; `envelope` goes to `metrics`). With batch="lanes",
+            `mode` defaults to "auto" (`pidjax._batch.pick_mode`: the faster
+            batching mode for the platform, "map" on CPU).
 
     Returns:
         `{key: {"mean", "std", "se", "n", "min", "max", "members"}}` for every
         key of `pidjax.metrics` ("members" has shape (members,); failed
         members are excluded from the statistics, NaN measures too), and
         `"failed"` (failed members), `"n_members"` (members run),
-        `"result"` (each member's result code, as `run_lanes`),
-        `"perturb"`, `"scale"`, `"seed"` and `"target"`: None, or
+        `"result"` (each member's result code, as `run_lanes`), `"mode"`
+        (the batching mode that ran: "map" or "vmap"; "loop" with
+        batch="loop"), `"perturb"`, `"scale"`, `"seed"` and `"target"`: None, or
         `{"rel_se", "keys", "max_members", "met"}`.
 
     Raises:
@@ -320,6 +324,13 @@ def metrics_ensemble(
     if return_first and batch != "loop":
         raise ValueError("return_first: only with batch='loop' (lanes return no series)")
     kwargs.setdefault("t_end", 10.0)
+    if batch == "lanes":
+        n_dev = kwargs.get("n_devices")
+        if isinstance(n_dev, bool) or not isinstance(n_dev, int) or n_dev < 1:
+            n_dev = jax.local_device_count()  # a bad value is run_lanes' error
+        kwargs["mode"] = pick_mode(kwargs.get("mode", "auto"), -(-n // min(n_dev, n)))
+    elif "mode" in kwargs:
+        raise ValueError(f"mode: only with batch='lanes', got mode={kwargs['mode']!r}")
     scenes, F0s = member_inputs(scene, F0, perturb=perturb, scale=size, n=cap, seed=seed)
     outs = []
     done = 0
@@ -349,6 +360,7 @@ def metrics_ensemble(
         "failed": int(np.sum(~ok)),
         "n_members": int(ok.size),
         "result": out["result"].astype(int),
+        "mode": kwargs["mode"] if batch == "lanes" else "loop",
         "perturb": perturb,
         "scale": size,
         "seed": seed,

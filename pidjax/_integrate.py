@@ -234,9 +234,13 @@ def result_name(result) -> str:
 _LAWSON = {"lawson5": LawsonDopri5, "lawson8": LawsonDopri8, "lawson85": LawsonDopri85}
 
 
-def _make_solver(name: str):
+def _make_solver(name: str, batched: bool = False):
+    """The solver and term of a solver name; `batched`: for lanes under
+    `jax.vmap` (`_lanes.lane_cond` in lawson5 / lawson8)."""
     if name in _LAWSON:  # exact free flight: the term is the interaction only
-        return _LAWSON[name](), diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
+        solver = _LAWSON[name](batched=True) if batched and name != "lawson85" else None
+        solver = solver or _LAWSON[name]()
+        return solver, diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
     return classic[name](), full
@@ -368,29 +372,29 @@ def _solve(
     solver_name,
     max_steps,
     check_inputs=True,
+    batched=False,
 ):
     """The compiled solve behind `simulate` and `run_lanes`.
 
     With `check_inputs=True` (default) invalid inputs (`_input_flags`), which
     may be traced, raise at run time through `eqx.branched_error_if`, naming
     the first bad input; `run_lanes` passes False and marks such a lane
-    failed with `INVALID_INPUT` instead.
+    failed with `INVALID_INPUT` instead. `batched=True`: the solve runs on
+    lanes batched by `jax.vmap` (`run_lanes(..., mode="vmap")`); the
+    controller's and the solver's conditionals then skip their costly
+    branch only where no lane needs it (`pidjax._lanes`), the same steps
+    lane by lane.
     """
     model = make_model(scene, HalfSineShock(F0=F0, t0=t0))
     flat, y0 = FlatModel.build(model)
     if check_inputs:
         flags = _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1])
         y0 = eqx.branched_error_if(y0, jnp.any(flags), jnp.argmax(flags), _INPUT_MESSAGES)
-    solver, term = _make_solver(solver_name)
-    controller = _make_controller(
-        model,
-        flat,
-        tol,
-        t0,
-        entry_fraction,
-        dtmin,
-        **_controller_settings(model, solver_name),
-    )
+    solver, term = _make_solver(solver_name, batched)
+    extra = _controller_settings(model, solver_name)
+    if batched:
+        extra["batched"] = True
+    controller = _make_controller(model, flat, tol, t0, entry_fraction, dtmin, **extra)
     sol = diffrax.diffeqsolve(
         term,
         solver,

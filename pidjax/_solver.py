@@ -34,6 +34,7 @@ import numpy as np
 
 from . import _fastmath
 from ._contact import hertz_constant
+from ._lanes import lane_cond
 
 # Dormand-Prince 5(4) (as diffrax's Dopri5).
 _A = (
@@ -134,6 +135,10 @@ class _LawsonRK(diffrax.AbstractAdaptiveSolver):
     """
 
     term_structure: ClassVar = diffrax.ODETerm
+    # Lanes batched by `jax.vmap` (`run_lanes(..., mode="vmap")`): the
+    # restart after a jump is a per-lane conditional (`_lanes.lane_cond`),
+    # not an interaction evaluated at every step of every lane.
+    batched: bool = False
     _rows: ClassVar[tuple]
     _c: ClassVar[tuple]
     _b: ClassVar[tuple]
@@ -158,7 +163,8 @@ class _LawsonRK(diffrax.AbstractAdaptiveSolver):
             return args.flow(y, hs[j], tuple(f[j] for f in fac))
 
         g = lambda t, y: terms.vf(t, y, args)  # noqa: E731
-        g0 = jax.lax.cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
+        cond = lane_cond if self.batched else jax.lax.cond
+        g0 = cond(made_jump, lambda: g(t0, y0), lambda: solver_state)
         ks = [g0]
         for i, (a_row, c) in enumerate(zip(self._rows, self._c)):
             stage = flow(_lincomb(y0, h, a_row, ks), i, +1)

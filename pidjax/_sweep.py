@@ -43,7 +43,14 @@ import jax.tree_util as jtu
 import numpy as np
 
 from . import _atomic
-from ._batch import LANE_KEYS, _lanes_held, ensemble_F0, run_lanes, stack_scenes
+from ._batch import (
+    LANE_KEYS,
+    _lanes_held,
+    ensemble_F0,
+    pick_mode,
+    run_lanes,
+    stack_scenes,
+)
 from ._ensemble import check_scale
 from ._integrate import (
     MAX_OUTPUT_BYTES,
@@ -449,6 +456,10 @@ def sweep(
         history: the command that made the study, recorded with the time in
             the dataset's `history` attribute (default: this Python call).
         **run_kw: passed to `run_lanes` (`t0`, `solver`, `mode`, `n_devices`...).
+            `mode` defaults to "auto": the faster batching mode for the
+            platform (`pidjax._batch.pick_mode`; "map" on CPU); the mode
+            used is the dataset's `mode` attribute, the one asked for
+            `mode_requested`.
 
     Raises:
         ValueError: bad arguments, naming argument and value, before anything
@@ -514,16 +525,23 @@ def sweep(
     }  # fmt: skip
     if unknown:
         raise TypeError(f"sweep got unexpected keyword arguments {sorted(unknown)}")
+    chunk_size = chunk_size or 4 * jax.local_device_count()
+    n_dev = run_kw.get("n_devices")
+    if isinstance(n_dev, bool) or not isinstance(n_dev, int) or n_dev < 1:
+        n_dev = jax.local_device_count()  # a bad value is run_lanes' error
+    n_dev = min(n_dev, chunk_size)
+    called = dict(t_end=t_end, fs=fs, tol=tol, **run_kw)  # as called, for `history`
+    mode_requested = run_kw.get("mode", "auto")
+    mode_used = pick_mode(mode_requested, -(-chunk_size // n_dev))
+    if "mode" in run_kw:  # the manifest records the mode that runs
+        run_kw = {**run_kw, "mode": mode_used}
     checked = {**_RUN_DEFAULTS, **{k: v for k, v in run_kw.items() if k in _RUN_DEFAULTS}}
     _check_run_args(
         F0=None, t_end=t_end, fs=fs, tol=tol, **checked,
         f_ps=max(_ps_frequency(s) or 0.0 for _, s in entries) or None,
         channels=_output_channels(entries[0][1]),
         max_output_bytes=run_kw.get("max_output_bytes", MAX_OUTPUT_BYTES),
-        copies=_lanes_held(
-            run_kw.get("mode", "map"), chunk_size or 4 * jax.local_device_count(),
-            None, run_kw.get("n_devices"),
-        ),
+        copies=_lanes_held(mode_used, chunk_size, None, run_kw.get("n_devices")),
     )  # fmt: skip
     stacked_all = stack_scenes([s for _, s in entries])  # validates one kind
     n_s, n_f, n_m = len(entries), F0.size, ensemble
@@ -533,7 +551,6 @@ def sweep(
     F0_members = np.stack([ensemble_F0(f, n_m, scale, seed) for f in F0])  # (n_f, n_m)
     lane_F0 = F0_members[i_f, i_m]
     run = dict(t_end=t_end, fs=fs, tol=tol, **run_kw)
-    chunk_size = chunk_size or 4 * jax.local_device_count()
 
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
@@ -585,7 +602,9 @@ def sweep(
             with warnings.catch_warnings():  # said once, on entry / at the end
                 warnings.simplefilter("ignore", SamplingWarning)
                 warnings.simplefilter("ignore", ContactStrainWarning)
-                res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
+                res = run_lanes(
+                    sub, lane_F0[lanes], pad_to=chunk_size, **{**run, "mode": mode_used}
+                )
             ds_c = xr.Dataset(
                 {k: ("lane", v) for k, v in res.items()}, coords={"lane": lanes}
             )
@@ -652,13 +671,14 @@ def sweep(
             "wall_time_s": time.perf_counter() - t_start,
             **{
                 k: (v if isinstance(v, int | float | str) else str(v))
-                for k, v in _effective_run(run).items()
+                for k, v in _effective_run({**run, "mode": mode_used}).items()
             },
+            "mode_requested": mode_requested,
         }
     )
     ds.attrs["granules"] = _granules_json([s for _, s in entries])
     ds = _describe(ds, call=history or _api_call(len(entries), F0, ensemble, scale, seed,
-                                                 out, chunk_size, run))  # fmt: skip
+                                                 out, chunk_size, called))  # fmt: skip
     if out_dir is not None:
         _atomic_write_dataset(ds, out_dir / "sweep.nc")
     _warn_if_strained(np.where(ok, ds["max_strain"].values, 0.0))

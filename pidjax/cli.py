@@ -619,8 +619,9 @@ def _sweep_parser(sub):
         "--scale", type=float, default=1e-10, help="relative F0 perturbation of members [-]"
     )
     p.add_argument(
-        "--mode", default="map", choices=("map", "vmap"),
-        help="map: one loop per device; vmap: lanes batched in one solve",
+        "--mode", default="auto", choices=("auto", "map", "vmap"),
+        help="map: one loop per device; vmap: lanes batched in one solve; auto: "
+        "the faster for the device (map on CPU); the dataset's mode attribute",
     )  # fmt: skip
     p.add_argument(
         "--cpu-devices", type=_positive_int, default=None,

@@ -9,6 +9,7 @@ import sys
 import textwrap
 import time
 
+import jax
 import numpy as np
 import pytest
 import xarray as xr
@@ -53,6 +54,23 @@ def test_vmap_batch_equals_map_batch(lanes):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-7, atol=ATOL.get(k, 0), err_msg=k)
 
 
+def test_vmap_lanes_equal_single_simulate_runs(lanes):
+    # The batched lanes (vmap, with the lane-shared conditionals of
+    # pidjax._lanes) against one `simulate` per lane: the same measures to
+    # round-off over the short window (same compilation as the test above).
+    stacked, F0s, scenes = lanes
+    out = pidjax.run_lanes(stacked, F0s, t_end=T_SHORT, mode="vmap")
+    for i, (scene, F0) in enumerate(zip(scenes, F0s)):
+        ref = pidjax.metrics(pidjax.simulate(scene, F0=F0, t_end=T_SHORT))
+        for k in KEYS:
+            np.testing.assert_allclose(
+                out[k][i], float(ref[k]), rtol=1e-7, atol=ATOL.get(k, 0), err_msg=k
+            )
+        assert abs(out["energy_residual"][i] - float(ref["energy_residual"])) < 1e-8
+        assert out["impacts"][i] == float(ref["impacts"])
+    assert np.all(out["result"] == 0)
+
+
 def test_one_compilation_per_scene_kind(lanes):
     # The lane function is wrapped in eqx.debug.assert_max_traces(max_traces=1):
     # new layouts, clearances and F0 of the same kind must not retrace.
@@ -94,6 +112,11 @@ def test_ensemble_spread_and_dataset_layout(tmp_path):
     F0_lane = ds["F0_lane"].values.ravel()
     assert F0_lane[0] == 5e3 and np.all(np.abs(F0_lane / 5e3 - 1) < 1e-8)
     assert ds.attrs["pidjax_version"] == pidjax.__version__
+    # The batching mode the picker chose for this device and chunk is the
+    # one recorded (on CPU the rule's "map").
+    per_device = -(-4 * jax.local_device_count() // jax.local_device_count())
+    assert ds.attrs["mode"] == pidjax._batch.pick_mode("auto", per_device)
+    assert ds.attrs["mode_requested"] == "auto"
     disk = xr.open_dataset(tmp_path / "sweep.nc", engine="h5netcdf")
     np.testing.assert_array_equal(disk["bandwidth_ps"].values, ds["bandwidth_ps"].values)
     disk.close()

@@ -1,0 +1,272 @@
+"""Lanes per second of batched runs: `run_lanes` in "map" and "vmap" mode
+against a Python loop of single `simulate` calls.
+
+Two scenes: 1 granule (Config 2, 1 kN, 10 s) and the 3-granule stack
+(`paper_scene(3, 1)`, 5 kN, 2 s); 1, 4, 16 and 64 lanes, F0 jittered by
+a relative +-1e-4 (uniform, seeded), both modes in one process, medians of
+`--reps` runs after the compiling one. The loop runs 16 lanes (`simulate`
+then `metrics`, each lane's numbers read back). For 16 lanes the measures of
+each mode are compared with the loop's (largest relative difference over
+`pidjax.metrics` keys), and with `--trajectories` 4 vmapped lanes'
+trajectories (the batched solve `run_lanes` uses) with single `simulate`
+runs.
+
+Studies (`--studies`): the Fig. 3 study (3 configs x 9 F0 of the paper x 1
+member = 27 lanes, 1 granule, 10 s; `pidjax.sweep`) and a 32-member
+ensemble of the 3-granule stack at 5 kN over 2 s (`pidjax.metrics_ensemble`),
+each in both modes. These run on older pidjax trees too (explicit modes
+only), for before / after timings.
+
+    python benchmarks/bench_lanes.py                 # everything (~30 min on 2 cores)
+    python benchmarks/bench_lanes.py --smoke         # tiny version (tests)
+    python benchmarks/bench_lanes.py --parts studies --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import pidjax  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FS = 2000.0  # the default sampling rate [Hz]
+CASES = {
+    "1 granule (Config 2, 1 kN, 10 s)": (lambda: pidjax.paper_scene(1, 2), 1e3, 10.0),
+    "3-granule stack (5 kN, 2 s)": (lambda: pidjax.paper_scene(3, 1), 5e3, 2.0),
+}
+JITTER = 1e-4
+F0_FIG3 = [10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4]
+
+
+def _median_time(f, reps):
+    t = time.perf_counter()
+    f()
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t)
+    return first, statistics.median(times), times
+
+
+def _F0s(F0, n):
+    return F0 * (1.0 + JITTER * np.random.default_rng(0).uniform(-1.0, 1.0, n))
+
+
+def _rel_diff(a, b):
+    """Largest |a - b| / max(|b|, tiny) over the measures (NaN-aware)."""
+    worst = 0.0
+    for k in pidjax.METRIC_KEYS if hasattr(pidjax, "METRIC_KEYS") else a:
+        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
+        both = np.isfinite(x) & np.isfinite(y)
+        if np.any(both):
+            d = np.abs(x[both] - y[both]) / np.maximum(np.abs(y[both]), 1e-300)
+            worst = max(worst, float(np.max(d)))
+    return worst
+
+
+def _loop(scene, F0s, t_end, fs):
+    rows = [
+        {k: float(v) for k, v in pidjax.metrics(
+            pidjax.simulate(scene, F0=float(f), t_end=t_end, fs=fs)).items()}
+        for f in F0s
+    ]  # fmt: skip
+    return {k: np.array([r[k] for r in rows]) for k in rows[0]}
+
+
+def _trajectories(scene, F0s, t_end, fs):
+    """Largest relative differences of z and of the granule positions between
+    vmapped batched solves and single `simulate` runs, and whether the
+    accepted step counts agree."""
+    from pidjax._integrate import _solve
+
+    ts = jnp.linspace(0.0, t_end, int(round(t_end * fs)) + 1)
+
+    def one(f):
+        sol = _solve(
+            scene, f, 1e-3, ts, 1e-9, 0.05, 1e-14, solver_name="lawson5",
+            max_steps=4_000_000, check_inputs=False, batched=True,
+        )  # fmt: skip
+        return sol.z, sol.positions, sol.stats.steps
+
+    z, pos, steps = jax.jit(jax.vmap(one))(jnp.asarray(F0s))
+    dz = dpos = 0.0
+    same_steps = True
+    for i, f in enumerate(F0s):
+        ref = pidjax.simulate(scene, F0=float(f), t_end=t_end, fs=fs)
+        dz = max(dz, float(jnp.max(jnp.abs(z[i] - ref.z)) / jnp.max(jnp.abs(ref.z))))
+        dpos = max(
+            dpos,
+            float(
+                jnp.max(jnp.abs(pos[i] - ref.positions)) / jnp.max(jnp.abs(ref.positions))
+            ),
+        )
+        same_steps &= int(steps[i]) == int(ref.stats.steps)
+    return {"z": dz, "positions": dpos, "same_steps": bool(same_steps)}
+
+
+def bench_lanes(lane_counts, reps, smoke, trajectories):
+    rows = []
+    for name, (make, F0, t_end) in CASES.items():
+        scene = make()
+        if smoke:
+            t_end = 0.05
+        res = {"case": name, "modes": {}}
+        outs = {}
+        for n in lane_counts:
+            stacked = pidjax.stack_scenes([scene] * n)
+            F0s = _F0s(F0, n)
+            for mode in ("map", "vmap"):
+                box = {}
+
+                def run(stacked=stacked, F0s=F0s, mode=mode, box=box, t_end=t_end):
+                    box["out"] = pidjax.run_lanes(
+                        stacked, F0s, t_end=t_end, fs=FS, mode=mode
+                    )
+
+                first, med, times = _median_time(run, reps)
+                out = box["out"]
+                res["modes"].setdefault(mode, {})[n] = {
+                    "first_s": first, "median_s": med, "times_s": times,
+                    "lanes_per_s": n / med,
+                    "steps_mean": float(np.mean(out["steps"])),
+                    "steps_max": float(np.max(out["steps"])),
+                }  # fmt: skip
+                if n == 16:
+                    outs[mode] = out
+                print(
+                    f"{name}: {n:3d} lanes {mode:4s}: {n / med:8.2f} lanes/s "
+                    f"(median {med:.3f} s; first call {first:.1f} s)",
+                    file=sys.stderr, flush=True,
+                )  # fmt: skip
+        n_loop = 16 if 16 in lane_counts else lane_counts[-1]
+        F0s = _F0s(F0, n_loop)
+        box = {}
+
+        def loop(box=box, F0s=F0s, scene=scene, t_end=t_end):
+            box["out"] = _loop(scene, F0s, t_end, FS)
+
+        first, med, times = _median_time(loop, reps)
+        res["loop"] = {"lanes": n_loop, "first_s": first, "median_s": med,
+                       "times_s": times, "lanes_per_s": n_loop / med}  # fmt: skip
+        print(f"{name}: loop of {n_loop} simulate: {n_loop / med:.2f} lanes/s",
+              file=sys.stderr, flush=True)  # fmt: skip
+        if outs:
+            res["rel_diff_vs_loop"] = {m: _rel_diff(o, box["out"]) for m, o in outs.items()}
+        if trajectories:
+            res["trajectories_4_lanes"] = _trajectories(scene, _F0s(F0, 4), t_end, FS)
+            print(f"{name}: trajectories {res['trajectories_4_lanes']}", file=sys.stderr)
+        rows.append(res)
+    return rows
+
+
+def bench_studies(reps, smoke):
+    rows = {}
+    t_fig3 = 0.05 if smoke else 10.0
+    F0 = F0_FIG3[:2] if smoke else F0_FIG3
+    configs = (1,) if smoke else (1, 2, 3)
+    entries = [({"config": c}, pidjax.paper_scene(1, c)) for c in configs]
+    for mode in ("map", "vmap"):
+
+        def fig3(mode=mode):
+            pidjax.sweep(entries, F0, ensemble=1, t_end=t_fig3, progress=False, mode=mode)
+
+        first, med, times = _median_time(fig3, reps)
+        lanes = len(entries) * len(F0)
+        rows.setdefault("fig03", {})[mode] = {
+            "lanes": lanes, "first_s": first, "median_s": med, "times_s": times,
+        }  # fmt: skip
+        print(f"Fig. 3 study ({lanes} lanes) {mode}: median {med:.2f} s",
+              file=sys.stderr, flush=True)  # fmt: skip
+    scene3 = pidjax.paper_scene(3, 1)
+    n = 4 if smoke else 32
+    t3 = 0.05 if smoke else 2.0
+    for mode in ("map", "vmap"):
+
+        def ens(mode=mode):
+            pidjax.metrics_ensemble(scene3, F0=5e3, n=n, t_end=t3, mode=mode)
+
+        first, med, times = _median_time(ens, reps)
+        rows.setdefault("ensemble_3g", {})[mode] = {
+            "members": n, "first_s": first, "median_s": med, "times_s": times,
+        }  # fmt: skip
+        print(f"{n}-member 3-granule ensemble {mode}: median {med:.2f} s",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return rows
+
+
+def _table(rows):
+    lines = ["| case | lanes | map [lanes/s] | vmap [lanes/s] | vmap / map | "
+             "best / simulate loop |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        loop = r["loop"]["lanes_per_s"]
+        for n, m in r["modes"]["map"].items():
+            v = r["modes"]["vmap"][n]
+            best = max(m["lanes_per_s"], v["lanes_per_s"])
+            lines.append(
+                f"| {r['case']} | {n} | {m['lanes_per_s']:.2f} | {v['lanes_per_s']:.2f} | "
+                f"{v['lanes_per_s'] / m['lanes_per_s']:.2f} | {best / loop:.2f} |"
+            )
+        lines.append(f"| {r['case']} | loop of {r['loop']['lanes']} `simulate` | "
+                     f"{loop:.2f} lanes/s | | | |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _commit():
+    try:
+        cmd = ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"]
+        return subprocess.run(
+            cmd, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny, fast version (tests)")
+    ap.add_argument("--parts", default="lanes,studies", help="lanes, studies or both")
+    ap.add_argument("--lanes", default="1,4,16,64", help="lane counts")
+    ap.add_argument("--reps", type=int, default=3, help="timed runs after the first")
+    ap.add_argument("--trajectories", action="store_true",
+                    help="compare 4 vmapped trajectories with simulate")  # fmt: skip
+    ap.add_argument("--json", default=None, help="write the results here")
+    args = ap.parse_args(argv)
+    lane_counts = [1, 2] if args.smoke else [int(x) for x in args.lanes.split(",")]
+    reps = 1 if args.smoke else args.reps
+    parts = args.parts.split(",")
+    result = {
+        "commit": _commit(), "pidjax": pidjax.__file__, "jax": jax.__version__,
+        "python": platform.python_version(), "machine": platform.processor()
+        or platform.machine(), "devices": [str(d) for d in jax.devices()],
+        "cpu_count": __import__("os").cpu_count(),
+    }  # fmt: skip
+    if "lanes" in parts:
+        result["lanes"] = bench_lanes(lane_counts, reps, args.smoke, args.trajectories)
+        print(_table(result["lanes"]))
+    if "studies" in parts:
+        result["studies"] = bench_studies(reps, args.smoke)
+        for k, v in result["studies"].items():
+            print(f"{k}: " + ", ".join(f"{m} {x['median_s']:.2f} s" for m, x in v.items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
