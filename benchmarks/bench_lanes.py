@@ -120,9 +120,11 @@ def _trajectories(scene, F0s, t_end, fs):
     return {"z": dz, "positions": dpos, "same_steps": bool(same_steps)}
 
 
-def bench_lanes(lane_counts, reps, smoke, trajectories):
+def bench_lanes(lane_counts, reps, smoke, trajectories, cases=(0, 1)):
     rows = []
-    for name, (make, F0, t_end) in CASES.items():
+    for i, (name, (make, F0, t_end)) in enumerate(CASES.items()):
+        if i not in cases:
+            continue
         scene = make()
         if smoke:
             t_end = 0.05
@@ -245,9 +247,11 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=3, help="timed runs after the first")
     ap.add_argument("--trajectories", action="store_true",
                     help="compare 4 vmapped trajectories with simulate")  # fmt: skip
+    ap.add_argument("--cases", default="1,3", help="granule counts: 1, 3 or both")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
-    lane_counts = [1, 2] if args.smoke else [int(x) for x in args.lanes.split(",")]
+    # --smoke: 4 lanes, which the studies (4-lane chunks, 4 members) reuse compiled.
+    lane_counts = [4] if args.smoke else [int(x) for x in args.lanes.split(",")]
     reps = 1 if args.smoke else args.reps
     parts = args.parts.split(",")
     result = {
@@ -257,7 +261,10 @@ def main(argv=None):
         "cpu_count": __import__("os").cpu_count(),
     }  # fmt: skip
     if "lanes" in parts:
-        result["lanes"] = bench_lanes(lane_counts, reps, args.smoke, args.trajectories)
+        cases = [{"1": 0, "3": 1}[c] for c in args.cases.split(",")]
+        result["lanes"] = bench_lanes(
+            lane_counts, reps, args.smoke, args.trajectories, cases
+        )
         print(_table(result["lanes"]))
     if "studies" in parts:
         result["studies"] = bench_studies(reps, args.smoke)
