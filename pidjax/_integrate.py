@@ -238,8 +238,8 @@ def _make_solver(name: str, batched: bool = False):
     """The solver and term of a solver name; `batched`: for lanes under
     `jax.vmap` (`_lanes.lane_cond` in lawson5 / lawson8)."""
     if name in _LAWSON:  # exact free flight: the term is the interaction only
-        solver = _LAWSON[name](batched=True) if batched and name != "lawson85" else None
-        solver = solver or _LAWSON[name]()
+        cls = _LAWSON[name]
+        solver = cls(batched=True) if batched and cls is not LawsonDopri85 else cls()
         return solver, diffrax.ODETerm(lambda t, y, m: m.interaction(t, y))
     full = diffrax.ODETerm(lambda t, y, m: m.vector_field(t, y))
     classic = {"dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5, "dopri8": diffrax.Dopri8}
