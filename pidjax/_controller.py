@@ -53,6 +53,7 @@ import jax.tree_util as jtu
 
 from . import _fastmath
 from ._contact import HERTZ_TIME, hertz_contact_time
+from ._lanes import lane_cond
 
 
 def _max_scaled(err, scales):
@@ -170,6 +171,9 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
             learn_min, learn_max)` after each entry or exit: 0.5, 0.8, 0.1, 2.
         fraction_min, fraction_max: bounds of the learned fractions [-],
             1e-5 and 0.2.
+        batched: the controller runs on lanes batched by `jax.vmap`: its
+            conditionals skip their costly branch only where no lane needs
+            it (`pidjax._lanes.lane_cond`; the same steps lane by lane).
     """
 
     tol: jax.Array
@@ -185,6 +189,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     kink_coeff: jax.Array | None = None
     reject_order: float | None = None
     exact_free_flight: bool = False
+    batched: bool = False
     marches: int = 2
     kink_fraction: float = 1e-4
     land_first: float = 0.1
@@ -378,9 +383,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         rate = jnp.abs(g1 - g0) / h
         closing = jnp.maximum(-r0, rate)
         speed_x = jax.lax.stop_gradient(jnp.where(onset, closing, rate))
-        tc_x = jax.lax.cond(
-            jnp.any(cross), lambda v: self._contact_time(v), jnp.ones_like, speed_x
-        )
+        cond = lane_cond if self.batched else jax.lax.cond
+        tc_x = cond(jnp.any(cross), lambda v: self._contact_time(v), jnp.ones_like, speed_x)
         return _Crossings(g0, r0, g1, r1, onset, leave, cross, t_x, closing, tc_x)
 
     def _too_deep(self, x, t1, kappa_in):
@@ -491,6 +495,10 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
 
         no_onset = dt <= jnp.min(step0, initial=jnp.inf)
         operands = jax.lax.stop_gradient((yn, step0, a, dt, kappa_in))
+        if self.batched:
+            return lane_cond(
+                ~no_onset, march, lambda _: jnp.full_like(gn, jnp.inf), operands
+            )
         return jax.lax.cond(no_onset, lambda _: jnp.full_like(gn, jnp.inf), march, operands)
 
     def _exit_clip(self, gn, rn, accel, kappa_out, tc_n):

@@ -30,7 +30,8 @@ def script(name: str) -> Path:
 FAST = ["bench_vector_field"]
 SLOW = ["fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11",
         "bench_scaling", "bench_goal", "bench_core", "bench_grad_parts",
-        "bench_stacks", "bench_sweep", "gradient_growth", "convergence"]  # fmt: skip
+        "bench_stacks", "bench_sweep", "bench_lanes", "gradient_growth",
+        "convergence"]  # fmt: skip
 
 
 def _run(name, tmp_path):
