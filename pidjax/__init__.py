@@ -17,6 +17,7 @@ from ._analysis import wavelet_spectrum as wavelet_spectrum
 from ._batch import run_lanes as run_lanes
 from ._batch import stack_scenes as stack_scenes
 from ._cache import enable_compilation_cache as enable_compilation_cache
+from ._config import RunConfig as RunConfig
 from ._contact import hertz_contact_time as hertz_contact_time
 from ._contact import hertz_max_overlap as hertz_max_overlap
 from ._contact import normal_force as normal_force
@@ -57,6 +58,7 @@ from ._optimize import DesignHistory as DesignHistory
 from ._optimize import optimize_container as optimize_container
 from ._optimize import smoothed_gradient as smoothed_gradient
 from ._optimize import smoothed_objective as smoothed_objective
+from ._results import RESULTS as RESULTS
 from ._scene import Material as Material
 from ._scene import PrimaryStructure as PrimaryStructure
 from ._scene import Scene1D as Scene1D

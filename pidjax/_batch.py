@@ -33,10 +33,9 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from . import _diffrax_compat
+from . import _config
+from ._config import RunConfig
 from ._integrate import (
-    INVALID_INPUT,
-    MAX_OUTPUT_BYTES,
     _check_run_args,
     _input_flags,
     _output_channels,
@@ -45,6 +44,7 @@ from ._integrate import (
     _warn_if_strained,
 )
 from ._metrics import METRIC_KEYS, metrics
+from ._results import RESULTS, as_results, stored_code
 from ._scene import Scene1D, Scene2D
 
 LANE_KEYS = METRIC_KEYS + ("result", "max_overlap", "max_impact_speed", "max_strain")
@@ -65,7 +65,7 @@ def _lane(
     decay="last",
 ):  # fmt: skip
     # Invalid lane inputs (e.g. a clearance driven negative) do not raise,
-    # which would stop the whole batch: the lane is marked INVALID_INPUT.
+    # which would stop the whole batch: the lane is marked invalid_input.
     bad = jnp.any(_input_flags(scene, F0, t0, tol, entry_fraction, dtmin, ts[-1]))
     sol = _solve(
         scene,
@@ -80,9 +80,8 @@ def _lane(
         check_inputs=False,
     )
     out = metrics(sol, envelope=envelope, decay=decay)
-    out["result"] = jnp.where(
-        bad, INVALID_INPUT, _diffrax_compat.result_code(sol.stats.result)
-    )
+    result = RESULTS.where(bad, RESULTS.invalid_input, as_results(sol.stats.result))
+    out["result"] = stored_code(result)
     out["max_overlap"] = sol.stats.max_overlap
     out["max_impact_speed"] = sol.stats.max_impact_speed
     out["max_strain"] = sol.stats.max_strain
@@ -131,19 +130,20 @@ def run_lanes(
     F0s,
     *,
     t_end: float,
-    t0: float = 1e-3,
-    fs: float = 2000.0,
-    tol: float = 1e-9,
-    solver: str = "lawson5",
-    entry_fraction: float = 0.05,
-    dtmin: float = 1e-14,
-    max_steps: int = 4_000_000,
-    envelope: str = "energy",
-    decay: str = "last",
+    t0: float | None = None,
+    fs: float | None = None,
+    tol: float | None = None,
+    solver: str | None = None,
+    entry_fraction: float | None = None,
+    dtmin: float | None = None,
+    max_steps: int | None = None,
+    envelope: str | None = None,
+    decay: str | None = None,
     mode: str = "map",
     n_devices: int | None = None,
     pad_to: int | None = None,
-    max_output_bytes: float = MAX_OUTPUT_BYTES,
+    max_output_bytes: float | None = None,
+    config: RunConfig | None = None,
 ) -> dict:
     """Run a batch of lanes and return their measures.
 
@@ -151,9 +151,10 @@ def run_lanes(
         scenes: stacked scenes (`stack_scenes`), leading axis = lanes.
         F0s: shock amplitudes [N], shape (lanes,).
         t_end, t0, fs, tol, solver, entry_fraction, dtmin, max_steps: as
-            `simulate` (t_end [s], t0 [s], fs [Hz]).
-        envelope: PS envelope of the bandwidth, as `metrics`.
-        decay: 1/e crossing of the decay times, "last" or "first" (`metrics`).
+            `simulate` (t_end [s], t0 [s], fs [Hz]); None: `config`'s.
+        envelope: PS envelope of the bandwidth, as `metrics` (default "energy").
+        decay: 1/e crossing of the decay times, "last" (default) or "first"
+            (`metrics`).
         mode: "map" (per-device loops) or "vmap" (vectorized lanes).
         n_devices: devices to shard lanes over (default: all local devices,
             capped at the lane count).
@@ -162,17 +163,21 @@ def run_lanes(
         max_output_bytes: ceiling on the estimated series held at once (one
             lane per device with "map", every lane with "vmap"), as
             `simulate` [bytes].
+        config: a `pidjax.RunConfig` of the run settings (None: the
+            defaults); the keywords above, where given, override it.
 
     Returns:
         A dict of numpy arrays of shape (lanes,), keyed by `LANE_KEYS`
-        (`metrics` keys plus the diffrax `result` code, `max_overlap` [m],
+        (`metrics` keys plus the `result` code, `pidjax.RESULTS` as a stored
+        integer (`pidjax._results.stored_code`), `max_overlap` [m],
         `max_impact_speed` [m/s], `max_strain` [-]; a lane beyond Hertz
         theory's range gives one `ContactStrainWarning`). A failed lane
         keeps its result code; it is never dropped and never stops the
         others. A lane whose scene or F0 is invalid
         (`pidjax._integrate._input_flags`: e.g. a granule inside a wall, a
-        non-finite constant) gets the code `INVALID_INPUT` (100,
-        "invalid_input" for `result_name`) and measures that mean nothing.
+        non-finite constant) gets the code of `RESULTS.invalid_input`,
+        `INVALID_INPUT` (100, "invalid_input" for `result_name`), and
+        measures that mean nothing.
 
     Raises:
         ValueError: bad arguments, naming argument and value (as `simulate`;
@@ -181,8 +186,6 @@ def run_lanes(
     """
     if mode not in ("map", "vmap"):
         raise ValueError(f"mode must be 'map' or 'vmap', got {mode!r}")
-    if decay not in ("last", "first"):
-        raise ValueError(f"decay must be 'last' or 'first', got {decay!r}")
     if not isinstance(scenes, Scene1D | Scene2D):
         raise TypeError(
             f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
@@ -192,12 +195,24 @@ def run_lanes(
             "scenes must be stacked along a leading lane axis (stack_scenes), got "
             f"PS mass of shape {jnp.shape(scenes.ps.m)}"
         )
+    config = _config.resolve(
+        config, t0=t0, fs=fs, tol=tol, solver=solver, entry_fraction=entry_fraction,
+        dtmin=dtmin, max_steps=max_steps, envelope=envelope, decay=decay,
+        max_output_bytes=max_output_bytes,
+    )  # fmt: skip
     n_samples = _check_run_args(
-        F0=F0s, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
-        entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
-        lanes=int(scenes.ps.m.shape[0]), f_ps=_ps_frequency(scenes),
-        channels=_output_channels(scenes), max_output_bytes=max_output_bytes,
+        F0=F0s, t_end=t_end, config=config, lanes=int(scenes.ps.m.shape[0]),
+        f_ps=_ps_frequency(scenes), channels=_output_channels(scenes),
         copies=_lanes_held(mode, int(scenes.ps.m.shape[0]), pad_to, n_devices),
+    )  # fmt: skip
+    t0, tol, entry_fraction, dtmin = (
+        config.t0,
+        config.tol,
+        config.entry_fraction,
+        config.dtmin,
+    )
+    solver, max_steps, envelope, decay = (
+        config.solver, config.max_steps, config.envelope, config.decay
     )  # fmt: skip
     for name, value in (("n_devices", n_devices), ("pad_to", pad_to)):
         if value is not None:

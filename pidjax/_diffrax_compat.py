@@ -118,6 +118,7 @@ def result_code(result):
     return result._value
 
 
-def result_names() -> dict[int, str]:
-    """`{code: name}` of every `diffrax.RESULTS` item."""
-    return {int(item._value): name for name, item in diffrax.RESULTS._name_to_item.items()}
+def result_names(enumeration=None) -> dict[int, str]:
+    """`{code: name}` of every item of `enumeration` (default `diffrax.RESULTS`)."""
+    enumeration = diffrax.RESULTS if enumeration is None else enumeration
+    return {int(item._value): name for name, item in enumeration._name_to_item.items()}

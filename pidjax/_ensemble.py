@@ -39,6 +39,7 @@ import math
 import equinox as eqx
 import numpy as np
 
+from . import _config
 from ._batch import run_lanes, stack_scenes
 from ._integrate import _moves_at_start, _require_count, _require_finite_positive
 from ._metrics import METRIC_KEYS
@@ -376,8 +377,9 @@ def _run_loop(scenes, F0s, kwargs):
     from ._metrics import metrics
 
     kw = dict(kwargs)
-    envelope = kw.pop("envelope", "energy")
-    decay = kw.pop("decay", "last")
+    config = kw["config"] if kw.get("config") is not None else _config.DEFAULT
+    envelope = kw.pop("envelope", None) or config.envelope
+    decay = kw.pop("decay", None) or config.decay
     rows, first = [], None
     for sc, f in zip(scenes, F0s, strict=True):
         sol = simulate(sc, F0=float(f), throw=False, **kw)

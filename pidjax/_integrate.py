@@ -10,7 +10,6 @@ as baselines.
 
 from __future__ import annotations
 
-import numbers
 import warnings
 
 import diffrax
@@ -20,15 +19,21 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import _diffrax_compat
+from . import _config
+from ._config import MAX_OUTPUT_BYTES as MAX_OUTPUT_BYTES
+from ._config import SOLVERS as SOLVERS
+from ._config import RunConfig, _require_finite_positive, _scalar
+from ._config import _require_count as _require_count
+from ._config import _require_fraction as _require_fraction
 from ._contact import hertz_constant
 from ._controller import ContactAwareController
 from ._dynamics import FlatModel, HalfSineShock, make_model
 from ._energy import Ledger, balance_residual, ledger_from_states
+from ._results import INVALID_INPUT as INVALID_INPUT
+from ._results import RESULTS as RESULTS
+from ._results import result_name
 from ._scene import OVERLAP_TOL, Scene1D, Scene2D
 from ._solver import LawsonDopri5, LawsonDopri8, LawsonDopri85
-
-SOLVERS = ("lawson5", "lawson8", "lawson85", "dopri5", "tsit5", "dopri8")
 
 # PI coefficients of the step controller where they differ from its defaults
 # (pcoeff 0.4, icoeff 0.3). For lawson8 a less damped controller takes 8-22 %
@@ -54,22 +59,10 @@ _PI_COEFFS["lawson85"] = _PI_COEFFS["lawson8"]
 # at 3e-10, at 1.3-1.4x the residual): they keep the plain controller.
 _REJECT_ORDER_2D = {"lawson8": 9.0, "lawson85": 9.0}
 
-# Result code of a batched lane (`run_lanes`) whose traced inputs are invalid
-# (see `_input_flags`); outside diffrax's codes (0-8 in diffrax 0.6 and 0.7).
-INVALID_INPUT = 100
-
-
 # Fewest samples per PS period for which the measures of `metrics` (computed
 # from the sampled series) stay close to those of a fine grid; see
 # `_check_run_args`.
 SAMPLES_PER_PS_PERIOD = 40
-
-
-# Default ceiling on the estimated size of a run's sampled output (samples x
-# channels x 8 bytes, `_output_channels`): 2 GiB. The 10-s paper runs need
-# 0.5-9 MB; a grid beyond this (say fs = 1e10 Hz) would exhaust memory after
-# minutes of compiling and solving. Raise it with `max_output_bytes=`.
-MAX_OUTPUT_BYTES = 2**31
 
 
 def _output_channels(scene) -> int:
@@ -216,21 +209,6 @@ class Solution(eqx.Module):
         return balance_residual(self.ledger)
 
 
-def result_name(result) -> str:
-    """The name of a result code, e.g. "successful", "max_steps_reached".
-
-    `result` is a `diffrax.RESULTS` item (`sol.stats.result`) or an integer
-    code (a lane's `result` from `run_lanes` / `sweep`; `INVALID_INPUT` is
-    "invalid_input").
-    """
-    names = _diffrax_compat.result_names()
-    names[INVALID_INPUT] = "invalid_input"
-    if isinstance(result, type(diffrax.RESULTS.successful)):
-        result = _diffrax_compat.result_code(result)
-    code = int(result)
-    return names.get(code, f"unknown({code})")
-
-
 _LAWSON = {"lawson5": LawsonDopri5, "lawson8": LawsonDopri8, "lawson85": LawsonDopri85}
 
 
@@ -246,10 +224,7 @@ def _make_solver(name: str):
 # names the error).
 _INPUT_MESSAGES = (
     "F0 (traced) must be finite and positive",
-    "t0 (traced) must be finite and positive",
-    "tol (traced) must be in (0, 1)",
-    "entry_fraction (traced) must be in (0, 1)",
-    "dtmin (traced) must be finite and positive",
+    *_config.TRACED_MESSAGES,  # t0, tol, entry_fraction, dtmin (`RunConfig`)
     "radii and masses (traced) must be finite and positive",
     "container (traced: d0, dv or the size) must be finite and positive",
     "M (traced): the PS mass M - sum(masses) must be finite and positive",
@@ -268,7 +243,8 @@ _INPUT_MESSAGES = (
 def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, t_end=None):
     """One boolean per entry of `_INPUT_MESSAGES`: True where that input is invalid.
 
-    The checks `custom_scene` and `simulate` make on concrete values, made
+    The checks `custom_scene`, `RunConfig` and `simulate` make on concrete
+    values (the run settings' through `RunConfig`'s own rules), made
     again on values that may be traced (inside jit / vmap / grad, e.g. a
     clearance an optimiser drives negative): finite, positive where
     physical, nu in (-1, 0.5), an underdamped PS, and the initial layout
@@ -287,9 +263,6 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, t_end=None):
     def non_negative(*xs):
         return finite(*xs) & jnp.all(jnp.stack([jnp.all(x >= 0) for x in xs]))
 
-    def unit(x):
-        return (x > 0) & (x < 1)
-
     ps, mat = scene.ps, scene.material
     box = scene.length if isinstance(scene, Scene1D) else scene.size
     layout = [scene.positions, scene.velocities]
@@ -299,12 +272,12 @@ def _input_flags(scene, F0, t0, tol, entry_fraction, dtmin, t_end=None):
     overlap = jnp.max(model.overlaps(model.initial_state()), initial=-jnp.inf)
     R_max = jnp.max(scene.radii, initial=1.0)
     F0_ok = positive(F0) | (finite(F0) & (F0 == 0) & _has_initial_motion(scene))
+    settings = _config.traced_flags(
+        t0=t0, tol=tol, entry_fraction=entry_fraction, dtmin=dtmin
+    )  # the checks of `RunConfig`, on values that may be traced
     ok = [
         F0_ok,
-        positive(t0),
-        unit(tol),
-        unit(entry_fraction),
-        positive(dtmin),
+        *[~bad for bad in settings],
         positive(scene.radii, scene.masses),
         positive(box),
         positive(ps.m),
@@ -485,83 +458,29 @@ def _solution(sol, ys, flat, model, *, ts, F0, t0):
     )
 
 
-def _scalar(name, value):
-    """`float(value)`, or None if it is traced; ValueError if it is not a scalar."""
-    try:
-        ndim = jnp.ndim(value)
-    except TypeError as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
-    if ndim != 0:
-        raise ValueError(
-            f"{name} must be a scalar, got shape {jnp.shape(value)}: {value!r}"
-        )
-    try:
-        return float(value)
-    except (TypeError, jax.errors.ConcretizationTypeError):
-        return None  # traced: checked at run time (`_input_flags`)
-
-
-def _require_finite_positive(name, value):
-    """ValueError unless `value` is a finite positive scalar (traced: not checked)."""
-    v = _scalar(name, value)
-    if v is not None and not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be finite and positive, got {value!r}")
-    return v
-
-
-def _require_fraction(name, value):
-    """ValueError unless `value` is a scalar in (0, 1) (traced: not checked)."""
-    v = _require_finite_positive(name, value)
-    if v is not None and v >= 1:
-        raise ValueError(f"{name} must be below 1 (a fraction), got {value!r}")
-    return v
-
-
-def _require_count(name, value, minimum=1):
-    """ValueError unless `value` is an integer >= minimum (bool is refused)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be a positive integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_max_output_bytes(value) -> float:
-    """ValueError unless `value` is a positive number of bytes (inf allowed)."""
-    v = _scalar("max_output_bytes", value)
-    if v is None or not v > 0:
-        raise ValueError(
-            f"max_output_bytes must be a positive number [bytes], got {value!r}"
-        )
-    return v
-
-
 def _check_run_args(
     *,
     F0,
     t_end,
-    t0,
-    fs,
-    tol,
-    solver,
-    entry_fraction,
-    dtmin,
-    max_steps,
+    config: RunConfig | None = None,
     lanes=None,
     f_ps=None,
     moving=False,
     channels=None,
-    max_output_bytes=MAX_OUTPUT_BYTES,
     copies=1,
+    **settings,
 ) -> int:
     """The argument checks shared by `simulate`, `run_lanes` and `sweep`.
 
-    Each bad value is a ValueError naming the argument and the value: F0 a
-    finite positive scalar [N] (with `lanes`: `F0s`, a 1-D array of that
-    many; `F0=None` skips it; zero allowed where `moving`, the scene moving
-    at t = 0, is True or None, i.e. unknown), t0 > 0 [s], t_end > t0 [s], fs > 0 [Hz] with
-    at least 2 samples, tol and entry_fraction in (0, 1), dtmin > 0 [s],
-    max_steps an integer > 0, solver one of `SOLVERS`. Values that are traced
+    The run settings are those of `config` (default `RunConfig()`) with
+    `settings` (t0, fs, tol, solver, ..., as keywords) in place of its own;
+    `RunConfig` checks each (t0 > 0 [s], fs > 0 [Hz], tol and
+    entry_fraction in (0, 1), dtmin > 0 [s], max_steps an integer > 0,
+    solver one of `SOLVERS`). Each bad value is a ValueError naming the
+    argument and the value: besides, F0 a finite positive scalar [N] (with
+    `lanes`: `F0s`, a 1-D array of that many; `F0=None` skips it; zero
+    allowed where `moving`, the scene moving at t = 0, is True or None, i.e.
+    unknown), t_end > t0 [s] with at least 2 samples. Values that are traced
     (JAX tracers) are left to the run-time checks of `_solve`, except t_end and
     fs, which set the sample grid and must be concrete.
 
@@ -592,8 +511,8 @@ def _check_run_args(
     Returns:
         The number of samples, `round(t_end fs) + 1`.
     """
-    if not isinstance(solver, str) or solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    config = _config.resolve(config, **settings)
+    t0, fs, max_output_bytes = config.t0, config.fs, config.max_output_bytes
     if F0 is not None and lanes is None:
         if moving is not False and _scalar("F0", F0) == 0.0:
             pass  # no shock: the scene's own motion drives it (a bare collision)
@@ -614,21 +533,16 @@ def _check_run_args(
                 f"F0s must be a 1-D array of {lanes} finite positive forces [N] "
                 f"(one per lane), got shape {f.shape}: {F0!r}"
             )
-    t0_c = _require_finite_positive("t0", t0)
+    t0_c = _scalar("t0", t0)  # checked by RunConfig; None if traced
     t_end_c = _require_finite_positive("t_end", t_end)
-    fs_c = _require_finite_positive("fs", fs)
-    for name, value in (("t_end", t_end_c), ("fs", fs_c)):
-        if value is None:
-            raise ValueError(f"{name} must be a concrete number (it sets the sample grid)")
-    _require_fraction("tol", tol)
-    _require_fraction("entry_fraction", entry_fraction)
-    _require_finite_positive("dtmin", dtmin)
-    _require_count("max_steps", max_steps)
+    fs_c = float(fs)
+    if t_end_c is None:
+        raise ValueError("t_end must be a concrete number (it sets the sample grid)")
     if t0_c is not None and t_end_c <= t0_c:
         raise ValueError(f"t_end = {t_end} s must exceed the shock duration t0 = {t0} s")
     samples = t_end_c * fs_c  # checked in floating point first: it may overflow an int
     if channels is not None:
-        limit = _check_max_output_bytes(max_output_bytes)
+        limit = float(max_output_bytes)  # checked by RunConfig
         size = (samples + 1) * channels * 8.0 * copies
         if not size <= limit:
             held = f" x {copies} lanes held at once" if copies > 1 else ""
@@ -659,19 +573,25 @@ def simulate(
     *,
     F0,
     t_end: float = 10.0,
-    t0=1e-3,
-    fs: float = 2000.0,
-    tol=1e-9,
-    solver: str = "lawson5",
-    entry_fraction=0.05,
-    dtmin=1e-14,
-    max_steps: int = 4_000_000,
+    t0=None,
+    fs: float | None = None,
+    tol=None,
+    solver: str | None = None,
+    entry_fraction=None,
+    dtmin=None,
+    max_steps: int | None = None,
     throw: bool = True,
     allow_float32: bool = False,
     differentiable: str | None = None,
-    max_output_bytes: float = MAX_OUTPUT_BYTES,
+    max_output_bytes: float | None = None,
+    config: RunConfig | None = None,
 ) -> Solution:
     """Integrate the PS + PID response to the half-sine shock (Eq. 1-2).
+
+    The run settings (t0, fs, tol, solver, entry_fraction, dtmin, max_steps,
+    max_output_bytes) are those of `config`, a `pidjax.RunConfig` (default
+    `RunConfig()`), where each keyword given (not None) replaces the
+    config's; the defaults below are `RunConfig`'s.
 
     Args:
         scene: from `paper_scene` or `custom_scene`.
@@ -680,8 +600,9 @@ def simulate(
             move at t = 0 (a bare collision, a drop test); the error scales
             then come from that motion (`Model*.velocity_scale`).
         t_end: horizon [s].
-        t0: shock duration [s], a scalar.
-        fs: sampling rate of the returned series [Hz]; samples at 0, 1/fs, ...
+        t0: shock duration [s], a scalar (default 1e-3).
+        fs: sampling rate of the returned series [Hz] (default 2000); samples
+            at 0, 1/fs, ...
             It sets only the output grid: the solver takes its own steps
             (landing on the pulse end and on every contact onset), so the
             final ledger and the statistics do not depend on it, and it need
@@ -692,7 +613,8 @@ def simulate(
         tol: tolerance on the nondimensional local error (positions against the
             largest Hertz overlap, velocities against the post-shock PS
             velocity or the scene's largest initial speed, energies against
-            the input energy scale plus the initial kinetic energy) [-].
+            the input energy scale plus the initial kinetic energy) [-]
+            (default 1e-9).
         solver: "lawson5" (default: exact free flight, Dormand-Prince 5(4)),
             "lawson8" (exact free flight, Dormand-Prince 8(7): fewer steps in
             long 2D contacts at tight tolerances; a less damped PI
@@ -702,10 +624,10 @@ def simulate(
             tight tolerances), or the diffrax baselines
             "dopri5", "tsit5", "dopri8" on the full vector field.
         entry_fraction: first step into a contact, as a fraction of the Hertz
-            contact time at the closing speed [-].
-        dtmin: smallest step [s]; a run that needs a smaller one fails with
+            contact time at the closing speed [-] (default 0.05).
+        dtmin: smallest step [s] (default 1e-14); a run that needs a smaller one fails with
             `diffrax.RESULTS.dt_min_reached`.
-        max_steps: step budget; a run that exhausts it fails with
+        max_steps: step budget (default 4 000 000); a run that exhausts it fails with
             `diffrax.RESULTS.max_steps_reached` (with
             `differentiable="reverse"` at most 2^17 attempts: see
             `pidjax.simulate_ad`'s `checkpoints`).
@@ -722,6 +644,8 @@ def simulate(
             x channels x 8` bytes (channels: the state, the time and the
             ledger per sample) [bytes]; default `MAX_OUTPUT_BYTES`, 2 GiB. A
             larger grid is a ValueError naming fs, t_end and the size.
+        config: a `pidjax.RunConfig` holding these settings (None: the
+            defaults); the keywords above override it.
 
     Returns:
         A `Solution` sampled at `fs` on [0, t_end].
@@ -763,12 +687,21 @@ def simulate(
         )
     if not isinstance(scene, Scene1D | Scene2D):
         raise TypeError(f"scene must be a Scene1D or Scene2D, got {type(scene).__name__}")
-    n = _check_run_args(
-        F0=F0, t_end=t_end, t0=t0, fs=fs, tol=tol, solver=solver,
-        entry_fraction=entry_fraction, dtmin=dtmin, max_steps=max_steps,
-        f_ps=_ps_frequency(scene), moving=_moves_at_start(scene),
-        channels=_output_channels(scene), max_output_bytes=max_output_bytes,
+    config = _config.resolve(
+        config, t0=t0, fs=fs, tol=tol, solver=solver, entry_fraction=entry_fraction,
+        dtmin=dtmin, max_steps=max_steps, max_output_bytes=max_output_bytes,
     )  # fmt: skip
+    n = _check_run_args(
+        F0=F0, t_end=t_end, config=config, f_ps=_ps_frequency(scene),
+        moving=_moves_at_start(scene), channels=_output_channels(scene),
+    )  # fmt: skip
+    t0, tol, entry_fraction, dtmin = (
+        config.t0,
+        config.tol,
+        config.entry_fraction,
+        config.dtmin,
+    )
+    solver, max_steps = config.solver, config.max_steps
     if differentiable is not None:
         from ._gradients import _simulate_differentiable
 

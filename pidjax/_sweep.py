@@ -42,11 +42,11 @@ import jax
 import jax.tree_util as jtu
 import numpy as np
 
-from . import _atomic
+from . import _atomic, _config
 from ._batch import LANE_KEYS, _lanes_held, ensemble_F0, run_lanes, stack_scenes
+from ._config import RunConfig
 from ._ensemble import check_scale
 from ._integrate import (
-    MAX_OUTPUT_BYTES,
     ContactStrainWarning,
     SamplingWarning,
     _check_run_args,
@@ -59,10 +59,12 @@ from ._labels import want_progress
 from ._metrics import METRIC_KEYS
 from ._scene import Scene1D, Scene2D
 
-# run_lanes' defaults of the run arguments that sweep checks on entry.
-_RUN_DEFAULTS = dict(
-    t0=1e-3, solver="lawson5", entry_fraction=0.05, dtmin=1e-14, max_steps=4_000_000
-)
+# The run settings a study records with their defaults (`RunConfig`'s) when
+# not given; t_end, fs and tol are recorded always.
+_RUN_DEFAULTS = {
+    k: getattr(_config.DEFAULT, k)
+    for k in ("t0", "solver", "entry_fraction", "dtmin", "max_steps")
+}
 
 
 def _scene_fingerprint(scene) -> list:
@@ -302,9 +304,18 @@ def _granules_json(scenes) -> str:
     return json.dumps(rows)
 
 
+def _changed(config, exclude=()) -> dict:
+    """The settings of `config` that differ from `RunConfig()`'s."""
+    return {
+        k: v
+        for k, v in config.as_dict().items()
+        if k not in exclude and v != getattr(_config.DEFAULT, k)
+    }
+
+
 def _effective_run(run: dict) -> dict:
     """Every run setting of the study, defaults included (None ones left out)."""
-    full = {**_RUN_DEFAULTS, "mode": "map", "envelope": "energy", **run}
+    full = {**_RUN_DEFAULTS, "mode": "map", "envelope": _config.DEFAULT.envelope, **run}
     return {k: v for k, v in full.items() if v is not None}
 
 
@@ -361,8 +372,8 @@ def _describe(ds, *, call: str):
     import diffrax
 
     from . import __version__
-    from ._integrate import INVALID_INPUT
     from ._labels import MEASURES, STATISTICS
+    from ._results import code_names
 
     def put(var, units, long_name):
         if units is not None:
@@ -386,8 +397,7 @@ def _describe(ds, *, call: str):
             if cell_methods:
                 ds[name].attrs.setdefault("cell_methods", cell_methods)
         put(ds[name], units, long_name)
-    codes = {int(item._value): n for n, item in diffrax.RESULTS._name_to_item.items()}
-    codes[INVALID_INPUT] = "invalid_input"
+    codes = code_names()  # the stored codes of `pidjax.RESULTS`
     attrs = dict(ds["result"].attrs)
     ds["result"] = ds["result"].fillna(-1).astype(np.int32)  # codes: integers
     ds["result"].attrs.update(
@@ -422,9 +432,10 @@ def sweep(
     chunk_size: int | None = None,
     progress: bool | None = None,
     t_end: float = 10.0,
-    fs: float = 2000.0,
-    tol: float = 1e-9,
+    fs: float | None = None,
+    tol: float | None = None,
     history: str | None = None,
+    config: RunConfig | None = None,
     **run_kw,
 ):
     """Run a study over scenes x F0 x ensemble members.
@@ -445,10 +456,14 @@ def sweep(
         progress: show a progress bar on stderr (chunks, lanes per second,
             time left): True / False; None (default) only if stderr is a
             terminal, so logs and notebook outputs stay clean.
-        t_end: horizon [s]; fs: sampling rate [Hz]; tol: solver tolerance.
+        t_end: horizon [s]; fs: sampling rate [Hz] (default 2000); tol:
+            solver tolerance (default 1e-9).
         history: the command that made the study, recorded with the time in
             the dataset's `history` attribute (default: this Python call).
-        **run_kw: passed to `run_lanes` (`t0`, `solver`, `mode`, `n_devices`...).
+        config: a `pidjax.RunConfig` of the run settings (None: the
+            defaults); fs, tol and the settings in `run_kw` override it.
+        **run_kw: passed to `run_lanes`: run settings (`t0`, `solver`,
+            `envelope`, ... as `RunConfig`) and `mode`, `n_devices`.
 
     Raises:
         ValueError: bad arguments, naming argument and value, before anything
@@ -509,17 +524,18 @@ def sweep(
     check_scale(scale)
     if chunk_size is not None:
         _require_count("chunk_size", chunk_size)
-    unknown = set(run_kw) - set(_RUN_DEFAULTS) - {
-        "mode", "n_devices", "envelope", "decay", "max_output_bytes"
-    }  # fmt: skip
+    unknown = set(run_kw) - set(_config.FIELDS) - {"mode", "n_devices"}
     if unknown:
         raise TypeError(f"sweep got unexpected keyword arguments {sorted(unknown)}")
-    checked = {**_RUN_DEFAULTS, **{k: v for k, v in run_kw.items() if k in _RUN_DEFAULTS}}
+    settings = {k: v for k, v in run_kw.items() if k in _config.FIELDS}
+    config = _config.resolve(config, fs=fs, tol=tol, **settings)
+    if config is not _config.DEFAULT:  # a given config's own settings are recorded
+        run_kw = {**_changed(config, exclude=("fs", "tol")), **run_kw}
+    fs, tol = config.fs, config.tol
     _check_run_args(
-        F0=None, t_end=t_end, fs=fs, tol=tol, **checked,
+        F0=None, t_end=t_end, config=config,
         f_ps=max(_ps_frequency(s) or 0.0 for _, s in entries) or None,
         channels=_output_channels(entries[0][1]),
-        max_output_bytes=run_kw.get("max_output_bytes", MAX_OUTPUT_BYTES),
         copies=_lanes_held(
             run_kw.get("mode", "map"), chunk_size or 4 * jax.local_device_count(),
             None, run_kw.get("n_devices"),
@@ -585,7 +601,10 @@ def sweep(
             with warnings.catch_warnings():  # said once, on entry / at the end
                 warnings.simplefilter("ignore", SamplingWarning)
                 warnings.simplefilter("ignore", ContactStrainWarning)
-                res = run_lanes(sub, lane_F0[lanes], pad_to=chunk_size, **run)
+                res = run_lanes(
+                    sub, lane_F0[lanes], pad_to=chunk_size, t_end=t_end, config=config,
+                    **{k: v for k, v in run_kw.items() if k in ("mode", "n_devices")},
+                )  # fmt: skip
             ds_c = xr.Dataset(
                 {k: ("lane", v) for k, v in res.items()}, coords={"lane": lanes}
             )

@@ -30,6 +30,7 @@ from _helpers import fs_for, restitution
 
 import pidjax
 from pidjax._integrate import INVALID_INPUT, result_name
+from pidjax._results import result_message
 from pidjax._scene import PAPER_ALPHA_N
 
 slow = pytest.mark.slow
@@ -146,6 +147,8 @@ def test_traced_zero_clearance_fails_its_lane():
     out = pidjax.run_lanes(scenes, [5e3, 5e3], **LANE_KW)
     assert out["result"][0] == 0
     assert out["result"][1] == INVALID_INPUT
+    assert result_name(out["result"][1]) == "invalid_input"
+    assert result_message(out["result"][1]).startswith("An input of the run is invalid")
 
 
 @slow
