@@ -112,6 +112,21 @@ def test_simulate_and_run_lanes_read_the_config():
         pidjax.simulate(scene, F0=1e3, t_end=0.1, tol=1.5)
 
 
+def test_optimiser_problem_holds_the_config():
+    from pidjax._design import _Problem
+
+    kw = dict(objective="r_pid", params=("d0",), F0=5e3, sigma=0.05, bounds=None,
+              fixed=None)  # fmt: skip
+    prob = _Problem(1, run_kw=dict(t_end=2.0, tol=None, mode="vmap"),
+                    config=pidjax.RunConfig(tol=1e-10, fs=500.0), **kw)  # fmt: skip
+    assert (prob.t_end, prob.run_config.tol, prob.run_config.fs) == (2.0, 1e-10, 500.0)
+    assert prob.batch_kw == {"mode": "vmap"}
+    # The history records t_end, tol and every setting that is not a default.
+    assert prob.run_kw == {"t_end": 2.0, "tol": 1e-10, "fs": 500.0, "mode": "vmap"}
+    plain = _Problem(1, run_kw=dict(t_end=2.0, tol=None), **kw)
+    assert plain.run_kw == {"t_end": 2.0, "tol": 1e-9}
+
+
 # --------------------------------------------------------------------------
 # Result codes
 
