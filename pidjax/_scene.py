@@ -527,3 +527,30 @@ def paper_scene(n_granules: int, config: int = 1, *, d0=None, dv=None, **kwargs)
             size = jnp.where((_as_f(d0) == 0) | (_as_f(dv) == 0), jnp.nan, size)
         return custom_scene(positions, R, m, size, **kwargs)
     raise ValueError(f"n_granules must be one of 0, 1, 2, 3, 5, 8; got {n_granules!r}")
+
+
+def sweep_scenes(granules, configs, d0s, dvs):
+    """The `(coords, scene)` list of a paper study: configs x d0 x dv.
+
+    Args:
+        granules: granule count of `paper_scene` (0: the PS alone).
+        configs: initial topologies (Config numbers).
+        d0s, dvs: clearances and ceiling gaps [m], or None (the paper's).
+
+    Returns:
+        A list of `(coords, paper_scene(granules, config, d0=d0, dv=dv))` in
+        the order configs, then d0, then dv, for `pidjax.sweep`; `coords`
+        holds the values given (`config`, `d0`, `dv`), and `sweep` adds the
+        label and the scene's physical constants, as for any other caller.
+    """
+    entries = []
+    for c in configs:
+        for d0 in d0s or [None]:
+            for dv in dvs or [None]:
+                coords = {"config": c} if granules > 0 else {}  # no PID: no topology
+                if d0 is not None:
+                    coords["d0"] = d0
+                if dv is not None:
+                    coords["dv"] = dv
+                entries.append((coords, paper_scene(granules, c, d0=d0, dv=dv)))
+    return entries

@@ -127,6 +127,18 @@ def test_optimiser_problem_holds_the_config():
     assert plain.run_kw == {"t_end": 2.0, "tol": 1e-9}
 
 
+def test_cli_defaults_are_the_config_defaults():
+    from pidjax.cli import build_parser
+
+    cfg = pidjax.RunConfig()
+    for argv in (["run"], ["sweep", "--out", "x"], ["plateau"]):
+        args = build_parser().parse_args(argv)
+        assert (args.t0, args.fs, args.tol, args.solver, args.envelope) == (
+            cfg.t0, cfg.fs, cfg.tol, cfg.solver, cfg.envelope
+        )  # fmt: skip
+    assert build_parser().parse_args(["optimize"]).tol == cfg.tol
+
+
 # --------------------------------------------------------------------------
 # Result codes
 

@@ -1,0 +1,7 @@
+"""`python -m pidjax.cli`: the `pidjax` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
