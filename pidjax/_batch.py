@@ -34,7 +34,7 @@ import jax.tree_util as jtu
 import numpy as np
 
 from . import _config
-from ._config import RunConfig
+from ._config import UNSET, RunConfig
 from ._integrate import (
     _check_run_args,
     _input_flags,
@@ -130,19 +130,19 @@ def run_lanes(
     F0s,
     *,
     t_end: float,
-    t0: float | None = None,
-    fs: float | None = None,
-    tol: float | None = None,
-    solver: str | None = None,
-    entry_fraction: float | None = None,
-    dtmin: float | None = None,
-    max_steps: int | None = None,
-    envelope: str | None = None,
-    decay: str | None = None,
+    t0: float = UNSET,
+    fs: float = UNSET,
+    tol: float = UNSET,
+    solver: str = UNSET,
+    entry_fraction: float = UNSET,
+    dtmin: float = UNSET,
+    max_steps: int = UNSET,
+    envelope: str = UNSET,
+    decay: str = UNSET,
     mode: str = "map",
     n_devices: int | None = None,
     pad_to: int | None = None,
-    max_output_bytes: float | None = None,
+    max_output_bytes: float = UNSET,
     config: RunConfig | None = None,
 ) -> dict:
     """Run a batch of lanes and return their measures.
@@ -151,7 +151,7 @@ def run_lanes(
         scenes: stacked scenes (`stack_scenes`), leading axis = lanes.
         F0s: shock amplitudes [N], shape (lanes,).
         t_end, t0, fs, tol, solver, entry_fraction, dtmin, max_steps: as
-            `simulate` (t_end [s], t0 [s], fs [Hz]); None: `config`'s.
+            `simulate` (t_end [s], t0 [s], fs [Hz]); unset: `config`'s.
         envelope: PS envelope of the bandwidth, as `metrics` (default "energy").
         decay: 1/e crossing of the decay times, "last" (default) or "first"
             (`metrics`).

@@ -33,6 +33,17 @@ DECAYS = ("last", "first")
 MAX_OUTPUT_BYTES = 2**31
 
 
+class _Unset:
+    """The default of a run keyword (`simulate(t0=UNSET, ...)`): the value of
+    the `config` passed, or `RunConfig()`'s."""
+
+    def __repr__(self):
+        return "<the config's>"
+
+
+UNSET = _Unset()
+
+
 def _positive(x):
     """Finite and > 0 (False for NaN and inf); Python, NumPy or JAX."""
     return (x > 0) & (x < math.inf)
@@ -83,6 +94,8 @@ def _scalar(name, value):
 def check_rule(name, value, rule):
     """`float(value)` if it meets `rule` ("positive" or "fraction"), None if it
     is traced (checked at run time); else a ValueError naming it."""
+    if value is None:
+        raise ValueError(f"{name} must be a number, got None")
     v = _scalar(name, value)
     if v is not None:
         for ok, message in _RULES[rule]:
@@ -127,6 +140,25 @@ def _check_max_output_bytes(value) -> float:
             f"max_output_bytes must be a positive number [bytes], got {value!r}"
         )
     return v
+
+
+def _concrete(name):
+    """Converter of a static numeric setting: a ValueError naming it unless
+    it is a concrete scalar (checked before equinox stores it as static)."""
+
+    def convert(value):
+        if value is None:
+            raise ValueError(f"{name} must be a number, got None")
+        v = _scalar(name, value)
+        if v is None:
+            raise ValueError(f"{name} must be a concrete number (it sets the sample grid)")
+        return value if type(value) in (int, float) else v
+
+    return convert
+
+
+def _count(value):
+    return _require_count("max_steps", value)
 
 
 def _check_choice(name, value, choices):
@@ -179,13 +211,15 @@ class RunConfig(eqx.Module):
     """
 
     t0: float = 1e-3
-    fs: float = eqx.field(default=2000.0, static=True)
+    fs: float = eqx.field(default=2000.0, static=True, converter=_concrete("fs"))
     tol: float = 1e-9
     solver: str = eqx.field(default="lawson5", static=True)
     entry_fraction: float = 0.05
     dtmin: float = 1e-14
-    max_steps: int = eqx.field(default=4_000_000, static=True)
-    max_output_bytes: float = eqx.field(default=MAX_OUTPUT_BYTES, static=True)
+    max_steps: int = eqx.field(default=4_000_000, static=True, converter=_count)
+    max_output_bytes: float = eqx.field(
+        default=MAX_OUTPUT_BYTES, static=True, converter=_concrete("max_output_bytes")
+    )
     envelope: str = eqx.field(default="energy", static=True)
     decay: str = eqx.field(default="last", static=True)
 
@@ -193,22 +227,20 @@ class RunConfig(eqx.Module):
         _check_choice("solver", self.solver, SOLVERS)
         for name, rule in TRACEABLE:
             check_rule(name, getattr(self, name), rule)
-        if check_rule("fs", self.fs, "positive") is None:
-            raise ValueError("fs must be a concrete number (it sets the sample grid)")
-        _require_count("max_steps", self.max_steps)
+        check_rule("fs", self.fs, "positive")  # concrete: `_concrete`
         _check_max_output_bytes(self.max_output_bytes)
         _check_choice("envelope", self.envelope, ENVELOPES)
         if self.decay not in DECAYS:
             raise ValueError(f"decay must be 'last' or 'first', got {self.decay!r}")
 
     def replace(self, **settings) -> RunConfig:
-        """A copy with the given settings changed (None: keep this one's);
-        validated as a new `RunConfig`."""
+        """A copy with the given settings changed, validated as a new
+        `RunConfig`."""
         unknown = set(settings) - set(FIELDS)
         if unknown:
             raise TypeError(f"RunConfig has no settings {sorted(unknown)}")
         kept = {k: getattr(self, k) for k in FIELDS}
-        kept.update({k: v for k, v in settings.items() if v is not None})
+        kept.update(settings)
         return RunConfig(**kept)
 
     def traced_flags(self):
@@ -237,11 +269,10 @@ def traced_flags(*, t0, tol, entry_fraction, dtmin):
 
 def resolve(config: RunConfig | None, **settings) -> RunConfig:
     """`config` (default `RunConfig()`) with the settings given as keywords
-    (those not None) in place of its own."""
+    (those not `UNSET`) in place of its own."""
     if config is None:
         config = DEFAULT
     elif not isinstance(config, RunConfig):
         raise TypeError(f"config must be a pidjax.RunConfig, got {type(config).__name__}")
-    if all(v is None for v in settings.values()):
-        return config
-    return config.replace(**settings)
+    given = {k: v for k, v in settings.items() if v is not UNSET}
+    return config.replace(**given) if given else config

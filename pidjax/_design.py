@@ -133,11 +133,11 @@ class _Problem:
 
     def _settings(self, run_kw, config) -> None:
         """The run settings: `config` (a `RunConfig`, None: the defaults) with
-        the ones in `run_kw` (t_end, tol, ...; None: the config's) in its
+        the ones in `run_kw` (t_end, tol, ...; `UNSET`: the config's) in its
         place; `run_kw`'s other keys (mode, n_devices) go to `run_lanes`.
         `run_kw` keeps t_end, tol and the settings given, as recorded in the
         history and passed to `measure_grad`."""
-        given = {k: v for k, v in run_kw.items() if v is not None}
+        given = {k: v for k, v in run_kw.items() if v is not _config.UNSET}
         self.t_end = given.pop("t_end", None)
         settings = {k: v for k, v in given.items() if k in _config.FIELDS}
         self.run_config = _config.resolve(config, **settings)

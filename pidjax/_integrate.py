@@ -22,7 +22,7 @@ from jaxtyping import Array, Float
 from . import _config
 from ._config import MAX_OUTPUT_BYTES as MAX_OUTPUT_BYTES
 from ._config import SOLVERS as SOLVERS
-from ._config import RunConfig, _require_finite_positive, _scalar
+from ._config import UNSET, RunConfig, _require_finite_positive, _scalar
 from ._config import _require_count as _require_count
 from ._config import _require_fraction as _require_fraction
 from ._contact import hertz_constant
@@ -573,25 +573,25 @@ def simulate(
     *,
     F0,
     t_end: float = 10.0,
-    t0=None,
-    fs: float | None = None,
-    tol=None,
-    solver: str | None = None,
-    entry_fraction=None,
-    dtmin=None,
-    max_steps: int | None = None,
+    t0=UNSET,
+    fs: float = UNSET,
+    tol=UNSET,
+    solver: str = UNSET,
+    entry_fraction=UNSET,
+    dtmin=UNSET,
+    max_steps: int = UNSET,
     throw: bool = True,
     allow_float32: bool = False,
     differentiable: str | None = None,
-    max_output_bytes: float | None = None,
+    max_output_bytes: float = UNSET,
     config: RunConfig | None = None,
 ) -> Solution:
     """Integrate the PS + PID response to the half-sine shock (Eq. 1-2).
 
     The run settings (t0, fs, tol, solver, entry_fraction, dtmin, max_steps,
     max_output_bytes) are those of `config`, a `pidjax.RunConfig` (default
-    `RunConfig()`), where each keyword given (not None) replaces the
-    config's; the defaults below are `RunConfig`'s.
+    `RunConfig()`), where each keyword given replaces the config's; the
+    defaults below are `RunConfig`'s.
 
     Args:
         scene: from `paper_scene` or `custom_scene`.

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _config
 from ._config import RunConfig
 from ._design import PARAM_NAMES as PARAM_NAMES
 from ._design import _normals as _normals
@@ -115,7 +116,7 @@ def optimize_container(
     progress: bool | None = None,
     out=None,
     t_end: float = 10.0,
-    tol: float | None = None,
+    tol: float = _config.UNSET,
     config: RunConfig | None = None,
     **run_kw,
 ) -> DesignHistory:
@@ -226,22 +227,8 @@ def optimize_container(
                                               verify)  # fmt: skip
     sigmas = _sigma_schedule(sigma_schedule, prob.sigma, steps)
     start, start_from = _start(prob, start)
-    lo, hi = np.log(prob.bounds[:, 0]), np.log(prob.bounds[:, 1])
     optimizer = optax.adam(0.1) if optimizer is None else optimizer
-    sign = -1.0 if maximize else 1.0
-    lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
-
-    def theta_of(u):
-        return lo_j + (hi_j - lo_j) * _tri((u - lo_j) / (hi_j - lo_j))
-
-    @eqx.filter_jit
-    @eqx.debug.assert_max_traces(max_traces=1)
-    def update(u, opt_state, g_theta):
-        # Chain rule through the box map; optax minimizes sign * J.
-        g_u = sign * g_theta * jax.grad(lambda v: jnp.sum(theta_of(v)))(u)
-        updates, opt_state = optimizer.update(g_u, opt_state, u)
-        return optax.apply_updates(u, updates), opt_state
-
+    theta_of, update = _box_update(prob.bounds, optimizer, maximize)
     # Chain c starts at the start scaled by exp(spread s_c), s_c evenly in [-1, 1]
     # (every clearance by the same factor), mirrored into the box by theta_of.
     offsets = np.linspace(-1.0, 1.0, chains) if chains > 1 else np.zeros(1)
@@ -297,6 +284,29 @@ def optimize_container(
         if out is not None:
             hist.save(out)
     return hist
+
+
+def _box_update(bounds, optimizer, maximize: bool):
+    """The reflection `theta_of(u)` onto the box `bounds` (P, 2) [m] in log p
+    (module docstring), and the jitted optimizer step `update(u, state,
+    dJ/dtheta) -> (u, state)` through it (traced once)."""
+    import optax
+
+    lo_j, hi_j = jnp.asarray(np.log(bounds[:, 0])), jnp.asarray(np.log(bounds[:, 1]))
+    sign = -1.0 if maximize else 1.0
+
+    def theta_of(u):
+        return lo_j + (hi_j - lo_j) * _tri((u - lo_j) / (hi_j - lo_j))
+
+    @eqx.filter_jit
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def update(u, opt_state, g_theta):
+        # Chain rule through the box map; optax minimizes sign * J.
+        g_u = sign * g_theta * jax.grad(lambda v: jnp.sum(theta_of(v)))(u)
+        updates, opt_state = optimizer.update(g_u, opt_state, u)
+        return optax.apply_updates(u, updates), opt_state
+
+    return theta_of, update
 
 
 def _settings_record(

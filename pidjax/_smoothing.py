@@ -30,6 +30,7 @@ import functools
 
 import numpy as np
 
+from . import _config
 from ._config import RunConfig
 from ._design import _check_params, _design_box, _normals, _Problem, _scene_kind
 from ._labels import want_progress
@@ -50,7 +51,7 @@ def smoothed_objective(
     chunk: int | None = None,
     progress: bool | None = None,
     t_end: float = 10.0,
-    tol: float | None = None,
+    tol: float = _config.UNSET,
     config: RunConfig | None = None,
     **run_kw,
 ) -> dict:
@@ -268,7 +269,7 @@ def smoothed_gradient(
     fixed: dict | None = None,
     estimator: str = "score",
     t_end: float = 10.0,
-    tol: float | None = None,
+    tol: float = _config.UNSET,
     config: RunConfig | None = None,
     **run_kw,
 ) -> dict:

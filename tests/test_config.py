@@ -46,6 +46,9 @@ def test_defaults_are_the_documented_ones():
         (dict(decay="middle"), "decay must be 'last' or 'first'"),
         (dict(max_output_bytes=0.0), "max_output_bytes must be a positive number"),
         (dict(tol=np.ones(2)), r"tol must be a scalar, got shape \(2,\)"),
+        (dict(fs=np.ones(2)), r"fs must be a scalar, got shape \(2,\)"),
+        (dict(t0=None), "t0 must be a number, got None"),
+        (dict(max_steps=np.array(3)), "max_steps must be a positive integer"),
     ],
 )
 def test_a_bad_setting_is_a_value_error_naming_it(settings, message):
@@ -85,9 +88,12 @@ def test_a_traced_setting_passes_construction():
 
 def test_keywords_override_the_config():
     cfg = pidjax.RunConfig(tol=1e-10, solver="lawson8")
-    both = _config.resolve(cfg, fs=4000.0, tol=None)
+    both = _config.resolve(cfg, fs=4000.0, tol=_config.UNSET)
     assert (both.tol, both.solver, both.fs) == (1e-10, "lawson8", 4000.0)
     assert _config.resolve(None) is _config.DEFAULT
+    # An explicit None is a value, refused as such, not "unset".
+    with pytest.raises(ValueError, match="solver must be one of"):
+        _config.resolve(cfg, solver=None)
     with pytest.raises(TypeError, match="no settings"):
         cfg.replace(t_end=1.0)
     with pytest.raises(TypeError, match="config must be a pidjax.RunConfig"):
@@ -117,13 +123,13 @@ def test_optimiser_problem_holds_the_config():
 
     kw = dict(objective="r_pid", params=("d0",), F0=5e3, sigma=0.05, bounds=None,
               fixed=None)  # fmt: skip
-    prob = _Problem(1, run_kw=dict(t_end=2.0, tol=None, mode="vmap"),
+    prob = _Problem(1, run_kw=dict(t_end=2.0, tol=_config.UNSET, mode="vmap"),
                     config=pidjax.RunConfig(tol=1e-10, fs=500.0), **kw)  # fmt: skip
     assert (prob.t_end, prob.run_config.tol, prob.run_config.fs) == (2.0, 1e-10, 500.0)
     assert prob.batch_kw == {"mode": "vmap"}
     # The history records t_end, tol and every setting that is not a default.
     assert prob.run_kw == {"t_end": 2.0, "tol": 1e-10, "fs": 500.0, "mode": "vmap"}
-    plain = _Problem(1, run_kw=dict(t_end=2.0, tol=None), **kw)
+    plain = _Problem(1, run_kw=dict(t_end=2.0, tol=_config.UNSET), **kw)
     assert plain.run_kw == {"t_end": 2.0, "tol": 1e-9}
 
 
