@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
@@ -106,6 +107,12 @@ def main(argv=None):
             row = {k: {s: e[k][s] for s in ("mean", "se", "std", "n")} for k in KEYS}
             row["energy_residual_max"] = e["energy_residual"]["max"]
             row["failed"] = e["failed"]
+            # Which members failed and how: failures are excluded from the
+            # statistics, so a cell with failures is a smaller sample.
+            row["results"] = sorted(
+                {pidjax.result_name(int(c)) for c in np.asarray(e["result"])}
+            )
+            row["steps_max"] = float(np.max(e["steps"]["members"]))
             row["geometry_m"] = geometry(g, layout)
             row["wall_time_s"] = time.perf_counter() - t
             results[f"n{g}_{layout}"] = row
