@@ -52,7 +52,7 @@ from ._batch import (
     stack_scenes,
 )
 from ._config import RunConfig
-from ._ensemble import check_scale
+from ._ensemble import DEFAULT_SIZE, check_scale
 from ._integrate import (
     ContactStrainWarning,
     SamplingWarning,
@@ -433,7 +433,7 @@ def sweep(
     F0,
     *,
     ensemble: int = 1,
-    scale: float = 1e-10,
+    scale: float = DEFAULT_SIZE["F0"],
     seed: int = 0,
     out=None,
     chunk_size: int | None = None,
@@ -455,7 +455,12 @@ def sweep(
         F0: shock amplitudes [N].
         ensemble: members per (scene, F0); member 0 is unperturbed, the others
             use `F0 (1 + scale xi)` with xi standard normal.
-        scale: relative F0 perturbation of the ensemble [-].
+        scale: relative F0 perturbation of the ensemble [-] (default 1e-4,
+            `pidjax._ensemble.DEFAULT_SIZE`: on the plateau of the paper's
+            scenes, where the members sample the whole trajectory; a far
+            smaller one, such as 1e-10, keeps the members together through
+            the first seconds, where most of the energy is dissipated, and
+            biases the statistics: docs/measures.md).
         seed: seed of the perturbations.
         out: directory for resumable chunks and the final `sweep.nc`; None
             keeps everything in memory.

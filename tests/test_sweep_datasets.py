@@ -199,3 +199,19 @@ def test_progress_shows_on_a_terminal_only_unless_forced(monkeypatch, capsys):
     assert "lane" not in capsys.readouterr().err
     pidjax.sweep(scene, [100.0], t_end=0.2, progress=True)
     assert "lane" in capsys.readouterr().err
+
+
+def test_sweep_ensembles_default_to_the_plateau_size():
+    """A sweep's members, in Python and on the command line, are jittered by
+    the ensemble default (a relative 1e-4, on the plateau), not by a size
+    far below it that samples only the late tail of the trajectory."""
+    import inspect
+
+    from pidjax._ensemble import DEFAULT_SIZE
+    from pidjax.cli import build_parser
+
+    assert DEFAULT_SIZE["F0"] == 1e-4
+    assert inspect.signature(pidjax.sweep).parameters["scale"].default == 1e-4
+    argv = ["sweep", "--granules", "1", "--F0", "100", "--out", "study"]
+    args = build_parser().parse_args(argv)
+    assert args.scale == 1e-4

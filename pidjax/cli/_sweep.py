@@ -7,6 +7,7 @@ from pathlib import Path
 
 import jax
 
+from .._ensemble import DEFAULT_SIZE
 from .._scene import sweep_scenes
 from ._common import (
     EXIT_CODES,
@@ -32,7 +33,11 @@ def _sweep_parser(sub):
     _add_run_options(p, many=True)
     p.add_argument("--ensemble", type=int, default=1, help="members per (scene, F0) [-]")
     p.add_argument(
-        "--scale", type=float, default=1e-10, help="relative F0 perturbation of members [-]"
+        "--scale",
+        type=float,
+        default=DEFAULT_SIZE["F0"],
+        help="relative F0 perturbation of members [-] (on the plateau of the paper's "
+        "scenes: docs/measures.md)",
     )
     p.add_argument(
         "--mode", default="auto", choices=("auto", "map", "vmap"),
