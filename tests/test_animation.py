@@ -65,6 +65,7 @@ def test_window_and_html(sol_1d, tmp_path):
     assert "data:image/gif;base64," in anim._repr_html_()
 
 
+@pytest.mark.slow  # a 2D solve of its own (~20 s); .ci/run runs it
 def test_positions_2d(tmp_path):
     scene = pidjax.custom_scene(
         [[0.02, 0.02], [0.06, 0.05]],

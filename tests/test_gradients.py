@@ -327,7 +327,9 @@ def test_bench_grad_smoke(tmp_path):
     ("name", "value", "message"),
     [
         ("d0", -1e-4, r"d0, dv \(traced layout"),
-        ("alpha_n", -1.0, r"alpha_n, mu, k_s \(traced"),
+        pytest.param(
+            "alpha_n", -1.0, r"alpha_n, mu, k_s \(traced", marks=pytest.mark.slow
+        ),  # a compilation of its own; the d0 case covers the mechanism
     ],
 )
 def test_bad_traced_values_raise_not_nan(name, value, message):
