@@ -218,7 +218,7 @@ def run_lanes(
         theory's range gives one `ContactStrainWarning`). A failed lane
         keeps its result code; it is never dropped and never stops the
         others. A lane whose scene or F0 is invalid
-        (`pidjax._integrate._input_flags`: e.g. a granule inside a wall, a
+        (`pidjax._run_checks._input_flags`: e.g. a granule inside a wall, a
         non-finite constant) gets the code of `RESULTS.invalid_input`,
         `INVALID_INPUT` (100, "invalid_input" for `result_name`), and
         measures that mean nothing.

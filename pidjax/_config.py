@@ -10,7 +10,7 @@ has a rule (`positive`, `fraction`), a predicate that runs on Python floats,
 NumPy and JAX arrays alike. A concrete value that breaks it is a ValueError
 at construction (`__check_init__`, as diffrax's `SaveAt`); a traced value
 (inside jit / vmap / grad) is left to `traced_flags`, the same predicates
-evaluated in the compiled run (`pidjax._integrate._input_flags`).
+evaluated in the compiled run (`pidjax._run_checks._input_flags`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ ENVELOPES = ("energy", "hilbert")
 DECAYS = ("last", "first")
 
 # Default ceiling on the estimated size of a run's sampled output (samples x
-# channels x 8 bytes, `_integrate._output_channels`): 2 GiB. The 10-s paper
+# channels x 8 bytes, `_run_checks._output_channels`): 2 GiB. The 10-s paper
 # runs need 0.5-9 MB; a grid beyond this (say fs = 1e10 Hz) would exhaust
 # memory after minutes of compiling and solving.
 MAX_OUTPUT_BYTES = 2**31
@@ -65,7 +65,7 @@ _RULES = {
 _TRACED_RULE = {"positive": "must be finite and positive", "fraction": "must be in (0, 1)"}
 
 # The settings that may be traced, with their rule, in the order of
-# `traced_flags` (and of `_integrate._INPUT_MESSAGES`).
+# `traced_flags` (and of `_run_checks._INPUT_MESSAGES`).
 TRACEABLE = (
     ("t0", "positive"),
     ("tol", "fraction"),
@@ -175,7 +175,7 @@ class RunConfig(eqx.Module):
         t0: shock duration [s], default 1e-3 (the paper's half-sine); may be
             traced (vmap / grad over it).
         fs: sampling rate of the returned series [Hz], default 2000; sets only
-            the output grid (`pidjax._integrate._check_run_args` on how it
+            the output grid (`pidjax._run_checks._check_run_args` on how it
             limits the measures). Concrete.
         tol: tolerance on the nondimensional local error [-], default 1e-9,
             in (0, 1); may be traced.

@@ -122,7 +122,7 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
     Each rule is a method below, with its reason; `adapt_step_size` applies
     them in turn. The state between attempts is a `ControllerState`.
 
-    Attributes (set per scene by `pidjax._integrate._make_controller`):
+    Attributes (set per scene by `pidjax._stepping._make_controller`):
         tol: tolerance on the nondimensional error norm [-].
         scales: state-shaped absolute scales (SI) of the error norm.
         t_pulse: end of the shock pulse, a forced step boundary [s].

@@ -2,7 +2,7 @@
 
 The code lives in `pidjax._adjoints` (the adjoints), `pidjax._impulse` (the
 impulse-corrected model), `pidjax._tangent` (the tangent controller),
-`pidjax._integrate` (`simulate(..., adjoint=...)`, `_solve_ad`),
+`pidjax._differentiable` (`simulate(..., adjoint=...)`, `_solve_ad`),
 `pidjax._measure_grad` (measure gradients) and `pidjax._studies`.
 """
 
@@ -12,14 +12,14 @@ from ._adjoints import SAVE_CHECKPOINTS as SAVE_CHECKPOINTS
 from ._adjoints import CheckpointAdjoint as CheckpointAdjoint
 from ._adjoints import ForwardAdjoint as ForwardAdjoint
 from ._adjoints import adjoint_for as adjoint_for
+from ._differentiable import _solve_ad as _solve_ad
+from ._differentiable import _stop as _stop
 from ._impulse import FOLD_MARGIN as FOLD_MARGIN
 from ._impulse import ImpulseFlatModel as ImpulseFlatModel
 from ._impulse import ImpulseFlatModel2D as ImpulseFlatModel2D
 from ._impulse import _fold_solve as _fold_solve
 from ._impulse import _ImpulseModel as _ImpulseModel
 from ._impulse import _inverse_no_pivot as _inverse_no_pivot
-from ._integrate import _solve_ad as _solve_ad
-from ._integrate import _stop as _stop
 from ._measure_grad import DIFFERENTIABLE_MEASURES as DIFFERENTIABLE_MEASURES
 from ._measure_grad import MeasureGrad as MeasureGrad
 from ._measure_grad import _measure_grad as _measure_grad
