@@ -168,6 +168,79 @@ def _lanes_held(mode, n_lanes, pad_to, n_devices) -> int:
     return total if mode == "vmap" else min(devices or jax.local_device_count(), total)
 
 
+def _check_stacked(scenes, mode) -> None:
+    """`run_lanes`' checks of its mode and of its scenes: stacked along a
+    leading lane axis (`stack_scenes`); ValueError / TypeError naming them."""
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ValueError(f"mode must be 'map', 'vmap' or 'auto', got {mode!r}")
+    if not isinstance(scenes, Scene1D | Scene2D):
+        raise TypeError(
+            f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
+        )
+    if jnp.ndim(scenes.ps.m) != 1:
+        raise ValueError(
+            "scenes must be stacked along a leading lane axis (stack_scenes), got "
+            f"PS mass of shape {jnp.shape(scenes.ps.m)}"
+        )
+
+
+def _pad_lanes(scenes, F0s, mode, n_devices, pad_to):
+    """The lanes padded (the last one repeated) to `pad_to` and to a multiple
+    of the devices used, so that every device gets the same count; returns
+    `(scenes, F0s, n_dev, mode)` with the devices used and the mode that
+    runs (`pick_mode` on the lanes per device)."""
+    n = F0s.shape[0]
+    total = max(n, pad_to or 0)
+    n_dev = min(n_devices or jax.local_device_count(), total)
+    mode = pick_mode(mode, -(-total // n_dev))
+    pad = total - n + (-total) % n_dev
+    if pad:  # repeat the last lane so every device gets the same count
+        scenes = jtu.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), scenes
+        )
+        F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
+    return scenes, F0s, n_dev, mode
+
+
+def _run_on_devices(scenes, F0s, n_dev, mode, config, t_end, n_samples) -> dict:
+    """The measures of padded lanes (`_pad_lanes`), an equal slice on each of
+    the first `n_dev` local devices, as numpy arrays keyed by `LANE_KEYS`;
+    `t_end` [s], `n_samples` the record length."""
+    t0, tol, entry_fraction, dtmin = (
+        config.t0,
+        config.tol,
+        config.entry_fraction,
+        config.dtmin,
+    )
+    solver, max_steps, envelope, decay = (
+        config.solver, config.max_steps, config.envelope, config.decay
+    )  # fmt: skip
+    per = F0s.shape[0] // n_dev
+    kind = (type(scenes).__name__, scenes.radii.shape[1:], scenes.material.wall)
+    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples), decay)
+    f = jnp.result_type(float)
+    shared = (
+        jnp.asarray(t0, f),
+        jnp.linspace(0.0, t_end, n_samples),
+        jnp.asarray(tol, f),
+        jnp.asarray(entry_fraction, f),
+        jnp.asarray(dtmin, f),
+    )
+    # Each device gets its own loop: its slice of lanes is committed to it and
+    # the same jitted function is dispatched there (asynchronously, so devices
+    # run concurrently). Every device runs the identical program, so results
+    # do not depend on the device count. (An SPMD shard_map of the same loop
+    # compiled to a different program, whose round-off the chaotic dynamics
+    # amplified: not identical to one device.)
+    parts = []
+    for k, dev in enumerate(jax.local_devices()[:n_dev]):
+        sl = slice(k * per, (k + 1) * per)
+        local = jtu.tree_map(lambda x, sl=sl: x[sl], scenes)
+        args = jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev)
+        parts.append(run(*args))
+    return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+
+
 def run_lanes(
     scenes,
     F0s,
@@ -228,22 +301,13 @@ def run_lanes(
             F0s must be a 1-D array with one finite positive force per lane).
         TypeError: `scenes` is not a stacked scene.
     """
-    if not isinstance(mode, str) or mode not in MODES:
-        raise ValueError(f"mode must be 'map', 'vmap' or 'auto', got {mode!r}")
-    if not isinstance(scenes, Scene1D | Scene2D):
-        raise TypeError(
-            f"scenes must be stacked scenes (stack_scenes), got {type(scenes).__name__}"
-        )
-    if jnp.ndim(scenes.ps.m) != 1:
-        raise ValueError(
-            "scenes must be stacked along a leading lane axis (stack_scenes), got "
-            f"PS mass of shape {jnp.shape(scenes.ps.m)}"
-        )
+    _check_stacked(scenes, mode)
     config = _config.resolve(
         config, t0=t0, fs=fs, tol=tol, solver=solver, entry_fraction=entry_fraction,
         dtmin=dtmin, max_steps=max_steps, envelope=envelope, decay=decay,
         max_output_bytes=max_output_bytes,
     )  # fmt: skip
+    # Here, not in a step: a SamplingWarning names the caller of `run_lanes`.
     n_samples = _check_run_args(
         F0=F0s, t_end=t_end, config=config, lanes=int(scenes.ps.m.shape[0]),
         f_ps=_ps_frequency(scenes), channels=_output_channels(scenes),
@@ -251,15 +315,6 @@ def run_lanes(
             pick_mode(mode, int(scenes.ps.m.shape[0])), int(scenes.ps.m.shape[0]),
             pad_to, n_devices,
         ),
-    )  # fmt: skip
-    t0, tol, entry_fraction, dtmin = (
-        config.t0,
-        config.tol,
-        config.entry_fraction,
-        config.dtmin,
-    )
-    solver, max_steps, envelope, decay = (
-        config.solver, config.max_steps, config.envelope, config.decay
     )  # fmt: skip
     for name, value in (("n_devices", n_devices), ("pad_to", pad_to)):
         if value is not None:
@@ -269,39 +324,8 @@ def run_lanes(
                 )
     F0s = np.asarray(F0s, dtype=float)
     n = F0s.shape[0]
-    total = max(n, pad_to or 0)
-    n_dev = min(n_devices or jax.local_device_count(), total)
-    mode = pick_mode(mode, -(-total // n_dev))
-    pad = total - n + (-total) % n_dev
-    if pad:  # repeat the last lane so every device gets the same count
-        scenes = jtu.tree_map(
-            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), scenes
-        )
-        F0s = np.concatenate([F0s, np.repeat(F0s[-1:], pad)])
-    per = F0s.shape[0] // n_dev
-    kind = (type(scenes).__name__, scenes.radii.shape[1:], scenes.material.wall)
-    run = _runner(mode, solver, max_steps, envelope, (kind, per, n_samples), decay)
-    f = jnp.result_type(float)
-    shared = (
-        jnp.asarray(t0, f),
-        jnp.linspace(0.0, t_end, n_samples),
-        jnp.asarray(tol, f),
-        jnp.asarray(entry_fraction, f),
-        jnp.asarray(dtmin, f),
-    )
-    # Each device gets its own loop: its slice of lanes is committed to it and
-    # the same jitted function is dispatched there (asynchronously, so devices
-    # run concurrently). Every device runs the identical program, so results
-    # do not depend on the device count. (An SPMD shard_map of the same loop
-    # compiled to a different program, whose round-off the chaotic dynamics
-    # amplified: not identical to one device.)
-    parts = []
-    for k, dev in enumerate(jax.local_devices()[:n_dev]):
-        sl = slice(k * per, (k + 1) * per)
-        local = jtu.tree_map(lambda x, sl=sl: x[sl], scenes)
-        args = jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev)
-        parts.append(run(*args))
-    out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+    scenes, F0s, n_dev, mode = _pad_lanes(scenes, F0s, mode, n_devices, pad_to)
+    out = _run_on_devices(scenes, F0s, n_dev, mode, config, t_end, n_samples)
     out = {k: np.asarray(v)[:n] for k, v in out.items()}
     _warn_if_strained(np.where(out["result"] == 0, out["max_strain"], 0.0))
     return out
