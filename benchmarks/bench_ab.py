@@ -138,7 +138,11 @@ def _runner(mod, what, args, tol):
 
 def _paper_d0(mod, granules):
     """The paper's clearance d0 [m] of a scene (Tables 3 and 4, as `paper_scene`)."""
-    tables = importlib.import_module(mod.__name__ + "._scene")
+    # The tables are in `_paper`; a compared tree without it has them in `_scene`.
+    try:
+        tables = importlib.import_module(mod.__name__ + "._paper")
+    except ModuleNotFoundError:
+        tables = importlib.import_module(mod.__name__ + "._scene")
     row = tables._TABLE3.get(granules) or tables._TABLE4[granules]
     return row[2]
 

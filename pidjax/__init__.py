@@ -57,13 +57,13 @@ from ._optimize import DesignHistory as DesignHistory
 from ._optimize import optimize_container as optimize_container
 from ._optimize import smoothed_gradient as smoothed_gradient
 from ._optimize import smoothed_objective as smoothed_objective
+from ._paper import paper_scene as paper_scene
 from ._results import RESULTS as RESULTS
 from ._scene import Material as Material
 from ._scene import PrimaryStructure as PrimaryStructure
 from ._scene import Scene1D as Scene1D
 from ._scene import Scene2D as Scene2D
 from ._scene import custom_scene as custom_scene
-from ._scene import paper_scene as paper_scene
 from ._studies import gradient_growth as gradient_growth
 from ._sweep import ChunkWarning as ChunkWarning
 from ._sweep import sweep as sweep

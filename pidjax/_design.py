@@ -19,7 +19,7 @@ import numpy as np
 from . import _config
 from ._batch import run_lanes
 from ._metrics import METRIC_KEYS
-from ._scene import _TABLE3, _TABLE4, paper_scene
+from ._paper import _TABLE3, _TABLE4, paper_scene
 
 PARAM_NAMES = ("d0", "dv")
 # Sampled designs are clipped to [lo exp(-4 sigma), hi exp(4 sigma)]: a

@@ -34,7 +34,7 @@ from . import _config
 from ._config import RunConfig
 from ._design import _check_params, _design_box, _normals, _Problem, _scene_kind
 from ._labels import want_progress
-from ._scene import paper_scene
+from ._paper import paper_scene
 
 
 def smoothed_objective(

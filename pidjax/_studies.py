@@ -95,6 +95,6 @@ def gradient_growth(
 
 
 def _default_growth_scene(d0):
-    from ._scene import paper_scene
+    from ._paper import paper_scene
 
     return paper_scene(1, 1, d0=d0)

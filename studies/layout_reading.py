@@ -26,7 +26,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
-from pidjax._scene import _TABLE4, STACK_LAYOUTS, _stack_layout  # noqa: E402
+from pidjax._paper import _TABLE4, STACK_LAYOUTS, _stack_layout  # noqa: E402
 
 KEYS = ("bandwidth_ps", "r_pid", "tb_ps", "decay_time_ps", "bandwidth_sys")
 

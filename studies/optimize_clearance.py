@@ -67,7 +67,7 @@ import pidjax  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 OBJECTIVES = {"r_pid": "r_pid [%]", "bandwidth_ps": "bandwidth_ps [rad/s]"}
-PAPER = {"d0": 7.0e-3, "dv": 11.4e-3}  # Table 4, 3 granules (pidjax._scene)
+PAPER = {"d0": 7.0e-3, "dv": 11.4e-3}  # Table 4, 3 granules (pidjax._paper)
 
 FULL = dict(
     t_end=5.0,  # converged: 5 -> 10 s moves r_pid by < 0.1 points, bandwidth by < 0.3 %

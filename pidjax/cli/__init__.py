@@ -22,7 +22,7 @@ import jax
 jax.config.update("jax_enable_x64", True)  # float64 on CPU (see README)
 
 # The subcommands (E402: after the float64 switch).
-from .._scene import sweep_scenes as sweep_scenes  # noqa: E402
+from .._paper import sweep_scenes as sweep_scenes  # noqa: E402
 from ._common import EXIT_CODES as EXIT_CODES  # noqa: E402
 from ._common import _amplitudes as _amplitudes  # noqa: E402
 from ._common import _Help, _Parser, _preflight  # noqa: E402

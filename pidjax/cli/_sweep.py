@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 
 from .._ensemble import DEFAULT_SIZE
-from .._scene import sweep_scenes
+from .._paper import sweep_scenes
 from ._common import (
     EXIT_CODES,
     _add_run_options,
