@@ -31,13 +31,7 @@ from ._dynamics import State2D as State2D
 from ._dynamics import make_model as make_model
 from ._energy import Ledger as Ledger
 from ._energy import balance_residual as balance_residual
-from ._ensemble import CHAOTIC_KEYS as CHAOTIC_KEYS
-from ._ensemble import DEFAULT_SIZE as DEFAULT_SIZE
-from ._ensemble import PERTURBATIONS as PERTURBATIONS
-from ._ensemble import PLATEAU_KEYS as PLATEAU_KEYS
-from ._ensemble import format_plateau as format_plateau
 from ._ensemble import metrics_ensemble as metrics_ensemble
-from ._ensemble import plateau as plateau
 from ._integrate import INVALID_INPUT as INVALID_INPUT
 from ._integrate import SOLVERS as SOLVERS
 from ._integrate import ContactStrainWarning as ContactStrainWarning
@@ -51,6 +45,9 @@ from ._measure_grad import MeasureGrad as MeasureGrad
 from ._measure_grad import measure_fn as measure_fn
 from ._measure_grad import measure_grad as measure_grad
 from ._measure_grad import simulate_ad as simulate_ad
+from ._members import CHAOTIC_KEYS as CHAOTIC_KEYS
+from ._members import DEFAULT_SIZE as DEFAULT_SIZE
+from ._members import PERTURBATIONS as PERTURBATIONS
 from ._metrics import METRIC_KEYS as METRIC_KEYS
 from ._metrics import metrics as metrics
 from ._optimize import DesignHistory as DesignHistory
@@ -58,6 +55,9 @@ from ._optimize import optimize_container as optimize_container
 from ._optimize import smoothed_gradient as smoothed_gradient
 from ._optimize import smoothed_objective as smoothed_objective
 from ._paper import paper_scene as paper_scene
+from ._plateau import PLATEAU_KEYS as PLATEAU_KEYS
+from ._plateau import format_plateau as format_plateau
+from ._plateau import plateau as plateau
 from ._results import RESULTS as RESULTS
 from ._scene import Material as Material
 from ._scene import PrimaryStructure as PrimaryStructure
