@@ -2,7 +2,7 @@
 
 Between impacts the PS is a damped linear oscillator and every granule moves
 uniformly, so the flow of the free part `L y` of the vector field is known in
-closed form (`pidjax._dynamics.FreeFlow`). The Lawson transformation
+closed form (`pidjax._free_flight.FreeFlow`). The Lawson transformation
 integrates only the interaction `g(t, y)` (shock and contact forces) in the
 frame carried by that flow: with `c(tau) = Phi_{-tau} y(t_n + tau)`,
 
