@@ -405,33 +405,3 @@ def custom_scene(
         velocities=velocities,
         spins=spins,
     )
-
-
-# --------------------------------------------------------------------------
-# The paper's scenes (Tables 3 and 4) live in `_paper`, which builds them with
-# `custom_scene`. They stay readable as `pidjax._scene.<name>` (scripts and
-# tables read them there), resolved on first use so that this module never
-# imports `_paper` while it loads, and either module can be imported first.
-_PAPER_NAMES = frozenset(
-    {
-        "_TABLE3",
-        "_TABLE4",
-        "ONE_GRANULE_GAPS",
-        "TWO_GRANULE_GAPS",
-        "STACK_LAYOUTS",
-        "_stack_rise",
-        "_stack_layout",
-        "_check_stack_clearance",
-        "_check_stack_ceiling",
-        "paper_scene",
-        "sweep_scenes",
-    }
-)
-
-
-def __getattr__(name: str):
-    if name in _PAPER_NAMES:
-        from . import _paper
-
-        return getattr(_paper, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

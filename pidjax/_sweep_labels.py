@@ -26,7 +26,7 @@ def _paper_layout(scene):
     scene is that layout if `paper_scene` with them puts the granules at the
     same places, at rest, with the same radii and masses.
     """
-    from ._scene import _TABLE3, _TABLE4, ONE_GRANULE_GAPS, TWO_GRANULE_GAPS, paper_scene
+    from ._paper import _TABLE3, _TABLE4, ONE_GRANULE_GAPS, TWO_GRANULE_GAPS, paper_scene
 
     n = scene.n_granules
     if n not in _TABLE3 and n not in _TABLE4:
@@ -66,7 +66,7 @@ def _scene_coords(i: int, given: dict, scene) -> dict:
     """The scene axis' labels of one scene: `config`, `d0`, `dv` of a paper
     layout (config 0, d0 and dv NaN otherwise) and a `label` in words, each
     unless the caller gave it."""
-    from ._scene import _TABLE3, _TABLE4
+    from ._paper import _TABLE3, _TABLE4
 
     n = scene.n_granules
     layout = _paper_layout(scene)
