@@ -336,15 +336,3 @@ def ensemble_F0(F0, n: int, scale: float, seed: int = 0) -> np.ndarray:
     xi = np.random.default_rng(seed).standard_normal(n)
     xi[0] = 0.0
     return float(F0) * (1.0 + scale * xi)
-
-
-def metrics_ensemble(scene, *, F0, n: int = 8, scale=None, seed: int = 0, **kwargs):
-    """Measures of an ensemble of perturbed runs: `pidjax.metrics_ensemble`.
-
-    Kept here for code that imports it from this module; the implementation,
-    arguments (F0 [N], n, scale, perturb, target_se, ...) and returned
-    statistics are those of `pidjax._ensemble.metrics_ensemble`.
-    """
-    from ._ensemble import metrics_ensemble as _metrics_ensemble
-
-    return _metrics_ensemble(scene, F0=F0, n=n, scale=scale, seed=seed, **kwargs)
