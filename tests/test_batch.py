@@ -185,6 +185,7 @@ def test_sweep_killed_three_times_resumes_without_loss_or_duplicates(tmp_path):
     ds.close()
 
 
+@pytest.mark.slow  # a subprocess with two CPU devices (~17 s); .ci/run runs it
 def test_sharded_equals_unsharded_on_two_cpu_devices(tmp_path):
     code = textwrap.dedent(
         """

@@ -304,7 +304,9 @@ def test_simulate_refuses_bad_max_steps(bad):
         pidjax.simulate(_scene1(), F0=100.0, t_end=0.05, fs=fs_for(0.05), max_steps=bad)
 
 
-@pytest.mark.parametrize("adjoint", [None, "forward"])
+@pytest.mark.parametrize(
+    "adjoint", [None, pytest.param("forward", marks=pytest.mark.slow)]
+)  # the forward-mode case compiles a program of its own (.ci/run runs it)
 def test_a_run_out_of_steps_raises_and_names_it(adjoint):
     # F0 = 5 kN over 0.05 s takes hundreds of steps; 20 cannot reach t_end.
     kw = dict(F0=5e3, t_end=0.05, fs=fs_for(0.05), max_steps=20)
@@ -542,7 +544,9 @@ def _moved_lane_batch():
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("mode", ["map", "vmap"])
+@pytest.mark.parametrize(
+    "mode", ["map", pytest.param("vmap", marks=pytest.mark.slow)]
+)  # the vmapped batch compiles a program of its own (.ci/run runs it)
 def test_bad_lane_is_marked_failed(mode):
     # One bad lane neither stops the batch nor passes as a result (before:
     # lane 1 "successful", residual 1470 %).
