@@ -32,9 +32,10 @@ def lanes():
     return pidjax.stack_scenes(scenes), np.array([5e3, 1e3, 2.5e3]), scenes
 
 
-def test_map_batch_equals_loop_of_single_runs(lanes):
-    stacked, F0s, scenes = lanes
-    out = pidjax.run_lanes(stacked, F0s, t_end=T_SHORT)
+def _assert_lanes_are_single_runs(out, scenes, F0s):
+    """Each lane's measures equal one `simulate` of its scene and F0 over the
+    short window; returns the single runs' metrics for further checks."""
+    refs = []
     for i, (scene, F0) in enumerate(zip(scenes, F0s)):
         ref = pidjax.metrics(pidjax.simulate(scene, F0=F0, t_end=T_SHORT))
         for k in KEYS:
@@ -42,8 +43,17 @@ def test_map_batch_equals_loop_of_single_runs(lanes):
                 out[k][i], float(ref[k]), rtol=1e-7, atol=ATOL.get(k, 0), err_msg=k
             )
         assert abs(out["energy_residual"][i] - float(ref["energy_residual"])) < 1e-8
-        assert out["steps"][i] == pytest.approx(float(ref["steps"]), rel=0.05)
+        refs.append(ref)
     assert np.all(out["result"] == 0)
+    return refs
+
+
+def test_map_batch_equals_loop_of_single_runs(lanes):
+    stacked, F0s, scenes = lanes
+    out = pidjax.run_lanes(stacked, F0s, t_end=T_SHORT)
+    refs = _assert_lanes_are_single_runs(out, scenes, F0s)
+    for i, ref in enumerate(refs):
+        assert out["steps"][i] == pytest.approx(float(ref["steps"]), rel=0.05)
 
 
 def test_vmap_batch_equals_map_batch(lanes):
@@ -60,15 +70,9 @@ def test_vmap_lanes_equal_single_simulate_runs(lanes):
     # round-off over the short window (same compilation as the test above).
     stacked, F0s, scenes = lanes
     out = pidjax.run_lanes(stacked, F0s, t_end=T_SHORT, mode="vmap")
-    for i, (scene, F0) in enumerate(zip(scenes, F0s)):
-        ref = pidjax.metrics(pidjax.simulate(scene, F0=F0, t_end=T_SHORT))
-        for k in KEYS:
-            np.testing.assert_allclose(
-                out[k][i], float(ref[k]), rtol=1e-7, atol=ATOL.get(k, 0), err_msg=k
-            )
-        assert abs(out["energy_residual"][i] - float(ref["energy_residual"])) < 1e-8
+    refs = _assert_lanes_are_single_runs(out, scenes, F0s)
+    for i, ref in enumerate(refs):
         assert out["impacts"][i] == float(ref["impacts"])
-    assert np.all(out["result"] == 0)
 
 
 def test_one_compilation_per_scene_kind(lanes):
