@@ -12,6 +12,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 import jax.tree_util as jtu
+import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
@@ -57,21 +58,27 @@ def free_flow_state(y, h, m, K, C):
 class FreeFlow(eqx.Module):
     """Exact free-flight flow on the flat state vector (see `FlatModel`).
 
-    Linear in y, so it maps tangent vectors too. `mask` is 1 at granule
-    positions, `src` points each position to its velocity.
+    Linear in y, so it maps tangent vectors too. The granule positions are
+    the slice `[pos_start, pos_start + n_pos)` of the flat state, their
+    velocities the slice of the same length from `vel_start`. Static slices,
+    not an index array: under `jax.vmap` XLA's CPU backend compiles a gather
+    by an index array to scalar loads, lane by lane, in every stage and every
+    sample of the batched solve.
     """
 
     m: Float[Array, ""]
     K: Float[Array, ""]
     C: Float[Array, ""]
-    mask: Float[Array, " n"]
-    src: Array
+    pos_start: int = eqx.field(static=True)
+    n_pos: int = eqx.field(static=True)
+    vel_start: int = eqx.field(static=True)
 
     def __call__(self, y, h, factors=None):
         """The flat state after free flight over h [s] (`factors`: the PS's
         `ps_flow_factors` of h, if already computed, see `factors`)."""
         z, v = ps_free_flow(y[0], y[1], h, self.m, self.K, self.C, factors)
-        y = y + h * self.mask * y[self.src]
+        p, n, u = self.pos_start, self.n_pos, self.vel_start
+        y = y.at[p : p + n].add(h * y[u : u + n])
         return y.at[0].set(z).at[1].set(v)
 
     def factors(self, hs):
@@ -97,13 +104,17 @@ class FlatModel(eqx.Module):
         """The flat model and its flat initial state."""
         y0 = model.initial_state()
         y0_flat, unravel = ravel_pytree(y0)
-        n = y0_flat.shape[0]
-        zeros = jtu.tree_map(jnp.zeros_like, y0)
-        mask = ravel_pytree(eqx.tree_at(lambda s: s.pos, zeros, jnp.ones_like(y0.pos)))[0]
-        idx = unravel(jnp.arange(n, dtype=y0_flat.dtype))
-        src = ravel_pytree(eqx.tree_at(lambda s: s.pos, idx, idx.vel))[0]
+        # Offsets from the static shapes (ravel_pytree's order is the leaves').
+        marks = eqx.tree_at(lambda s: (s.pos, s.vel), jtu.tree_map(lambda _: 0, y0), (1, 2))
+        sizes = [int(np.size(leaf)) for leaf in jtu.tree_leaves(y0)]
+        starts = np.cumsum([0] + sizes[:-1])
+        where = dict(zip(jtu.tree_leaves(marks), zip(starts, sizes)))
+        (pos_start, n_pos), (vel_start, _) = where[1], where[2]
         ps = model.scene.ps
-        flow = FreeFlow(m=ps.m, K=ps.K, C=ps.C, mask=mask, src=src.astype(int))
+        flow = FreeFlow(
+            m=ps.m, K=ps.K, C=ps.C,
+            pos_start=int(pos_start), n_pos=n_pos, vel_start=int(vel_start),
+        )  # fmt: skip
         return cls(model=model, flow=flow, unravel=unravel), y0_flat
 
     @property
