@@ -4,18 +4,24 @@ against a Python loop of single `simulate` calls.
 Two scenes: 1 granule (Config 2, 1 kN, 10 s) and the 3-granule stack
 (`paper_scene(3, 1)`, 5 kN, 2 s); 1, 4, 16 and 64 lanes, F0 jittered by
 a relative +-1e-4 (uniform, seeded), both modes in one process, medians of
-`--reps` runs after the compiling one. The loop runs 16 lanes (`simulate`
-then `metrics`, each lane's numbers read back). For 16 lanes the measures of
+`--reps` runs after the compiling one, taken in rounds that run every
+contender in turn (so that the machine's drifting speed touches them
+alike). The loop of single runs (16 lanes: `simulate` then `metrics`, each
+lane's numbers read back) runs in the 16-lane rounds. For 16 lanes the measures of
 each mode are compared with the loop's (largest relative difference over
 `pidjax.metrics` keys), and with `--trajectories` 4 vmapped lanes'
 trajectories (the batched solve `run_lanes` uses) with single `simulate`
 runs.
 
-Studies (`--studies`): the Fig. 3 study (3 configs x 9 F0 of the paper x 1
+Studies (`--parts studies`): the Fig. 3 study (3 configs x 9 F0 of the paper x 1
 member = 27 lanes, 1 granule, 10 s; `pidjax.sweep`) and a 32-member
 ensemble of the 3-granule stack at 5 kN over 2 s (`pidjax.metrics_ensemble`),
 each in both modes. These run on older pidjax trees too (explicit modes
 only), for before / after timings.
+
+The vector field (`--parts field`): the interaction alone, 2000 evaluations
+in a loop for 16 lanes, vmapped, mapped and one lane, in ns per
+lane-evaluation: what the lane axis gains the arithmetic of a step.
 
     python benchmarks/bench_lanes.py                 # everything (~30 min on 2 cores)
     python benchmarks/bench_lanes.py --smoke         # tiny version (tests)
@@ -62,6 +68,26 @@ def _median_time(f, reps):
         f()
         times.append(time.perf_counter() - t)
     return first, statistics.median(times), times
+
+
+def _interleaved(fns, reps):
+    """Time several callables against each other: each once (compiling),
+    then `reps` rounds that call every one in turn, the order rotating from
+    round to round, so that a drift of the machine's speed touches them
+    alike. Returns {name: (first, median, times)} [s]."""
+    first = {}
+    for name, f in fns.items():
+        t = time.perf_counter()
+        f()
+        first[name] = time.perf_counter() - t
+    times = {name: [] for name in fns}
+    names = list(fns)
+    for r in range(reps):
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            t = time.perf_counter()
+            fns[name]()
+            times[name].append(time.perf_counter() - t)
+    return {n: (first[n], statistics.median(times[n]), times[n]) for n in fns}
 
 
 def _F0s(F0, n):
@@ -130,46 +156,53 @@ def bench_lanes(lane_counts, reps, smoke, trajectories, cases=(0, 1)):
             t_end = 0.05
         res = {"case": name, "modes": {}}
         outs = {}
+        n_loop = 16 if 16 in lane_counts else lane_counts[-1]
         for n in lane_counts:
             stacked = pidjax.stack_scenes([scene] * n)
             F0s = _F0s(F0, n)
-            for mode in ("map", "vmap"):
-                box = {}
+            boxes = {mode: {} for mode in ("map", "vmap")}
+            fns = {}
+            for mode, box in boxes.items():
 
                 def run(stacked=stacked, F0s=F0s, mode=mode, box=box, t_end=t_end):
                     box["out"] = pidjax.run_lanes(
                         stacked, F0s, t_end=t_end, fs=FS, mode=mode
                     )
 
-                first, med, times = _median_time(run, reps)
-                out = box["out"]
+                fns[mode] = run
+            if n == n_loop:  # the loop of single runs, in the same rounds
+                boxes["loop"] = {}
+
+                def loop(box=boxes["loop"], F0s=F0s, scene=scene, t_end=t_end):
+                    box["out"] = _loop(scene, F0s, t_end, FS)
+
+                fns["loop"] = loop
+            timed = _interleaved(fns, reps)
+            for mode in ("map", "vmap"):
+                first, med, times = timed[mode]
+                out = boxes[mode]["out"]
                 res["modes"].setdefault(mode, {})[n] = {
                     "first_s": first, "median_s": med, "times_s": times,
                     "lanes_per_s": n / med,
                     "steps_mean": float(np.mean(out["steps"])),
                     "steps_max": float(np.max(out["steps"])),
                 }  # fmt: skip
-                if n == 16:
+                if n == n_loop:
                     outs[mode] = out
                 print(
                     f"{name}: {n:3d} lanes {mode:4s}: {n / med:8.2f} lanes/s "
                     f"(median {med:.3f} s; first call {first:.1f} s)",
                     file=sys.stderr, flush=True,
                 )  # fmt: skip
-        n_loop = 16 if 16 in lane_counts else lane_counts[-1]
-        F0s = _F0s(F0, n_loop)
-        box = {}
-
-        def loop(box=box, F0s=F0s, scene=scene, t_end=t_end):
-            box["out"] = _loop(scene, F0s, t_end, FS)
-
-        first, med, times = _median_time(loop, reps)
-        res["loop"] = {"lanes": n_loop, "first_s": first, "median_s": med,
-                       "times_s": times, "lanes_per_s": n_loop / med}  # fmt: skip
-        print(f"{name}: loop of {n_loop} simulate: {n_loop / med:.2f} lanes/s",
-              file=sys.stderr, flush=True)  # fmt: skip
+            if "loop" in timed:
+                first, med, times = timed["loop"]
+                res["loop"] = {"lanes": n, "first_s": first, "median_s": med,
+                               "times_s": times, "lanes_per_s": n / med}  # fmt: skip
+                print(f"{name}: loop of {n} simulate: {n / med:.2f} lanes/s",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                loop_out = boxes["loop"]["out"]
         if outs:
-            res["rel_diff_vs_loop"] = {m: _rel_diff(o, box["out"]) for m, o in outs.items()}
+            res["rel_diff_vs_loop"] = {m: _rel_diff(o, loop_out) for m, o in outs.items()}
         if trajectories:
             res["trajectories_4_lanes"] = _trajectories(scene, _F0s(F0, 4), t_end, FS)
             print(f"{name}: trajectories {res['trajectories_4_lanes']}", file=sys.stderr)
@@ -183,31 +216,76 @@ def bench_studies(reps, smoke):
     F0 = F0_FIG3[:2] if smoke else F0_FIG3
     configs = (1,) if smoke else (1, 2, 3)
     entries = [({"config": c}, pidjax.paper_scene(1, c)) for c in configs]
+    scene3 = pidjax.paper_scene(3, 1)
+    n = 4 if smoke else 32
+    t3 = 0.05 if smoke else 2.0
+    lanes = len(entries) * len(F0)
+    fns = {}
     for mode in ("map", "vmap"):
 
         def fig3(mode=mode):
             pidjax.sweep(entries, F0, ensemble=1, t_end=t_fig3, progress=False, mode=mode)
 
-        first, med, times = _median_time(fig3, reps)
-        lanes = len(entries) * len(F0)
-        rows.setdefault("fig03", {})[mode] = {
-            "lanes": lanes, "first_s": first, "median_s": med, "times_s": times,
-        }  # fmt: skip
-        print(f"Fig. 3 study ({lanes} lanes) {mode}: median {med:.2f} s",
-              file=sys.stderr, flush=True)  # fmt: skip
-    scene3 = pidjax.paper_scene(3, 1)
-    n = 4 if smoke else 32
-    t3 = 0.05 if smoke else 2.0
-    for mode in ("map", "vmap"):
-
         def ens(mode=mode):
             pidjax.metrics_ensemble(scene3, F0=5e3, n=n, t_end=t3, mode=mode)
 
-        first, med, times = _median_time(ens, reps)
-        rows.setdefault("ensemble_3g", {})[mode] = {
-            "members": n, "first_s": first, "median_s": med, "times_s": times,
+        fns[("fig03", mode)] = fig3
+        fns[("ensemble_3g", mode)] = ens
+    for (study, mode), (first, med, times) in _interleaved(fns, reps).items():
+        size = {"lanes": lanes} if study == "fig03" else {"members": n}
+        rows.setdefault(study, {})[mode] = {
+            **size, "first_s": first, "median_s": med, "times_s": times,
         }  # fmt: skip
-        print(f"{n}-member 3-granule ensemble {mode}: median {med:.2f} s",
+        print(f"{study} {mode}: median {med:.2f} s", file=sys.stderr, flush=True)
+    return rows
+
+
+def _field_case(scene, F0, evals, lanes, reps):
+    """ns per lane-evaluation of the interaction of `scene` (`bench_field`)."""
+    from pidjax._dynamics import HalfSineShock, make_model
+    from pidjax._free_flight import FlatModel
+
+    def build(s, f):
+        return FlatModel.build(make_model(s, HalfSineShock(F0=f, t0=1e-3)))
+
+    def march(flat, y):
+        def body(step, y):
+            return y + 1e-12 * flat.interaction(step * 1e-7, y)
+
+        return jax.lax.fori_loop(0, evals, body, y)
+
+    F0s = jnp.asarray(_F0s(F0, lanes))
+    flats, ys = jax.vmap(build)(pidjax.stack_scenes([scene] * lanes), F0s)
+    one = jax.tree_util.tree_map(lambda x: x[0], (flats, ys))
+    vm, single = jax.jit(jax.vmap(march)), jax.jit(march)
+    mp = jax.jit(lambda f, y: jax.lax.map(lambda a: march(*a), (f, y)))
+    fns = {
+        "vmap": lambda: jax.block_until_ready(vm(flats, ys)),
+        "map": lambda: jax.block_until_ready(mp(flats, ys)),
+        "one lane": lambda: jax.block_until_ready(single(*one)),
+    }
+    timed = _interleaved(fns, max(reps, 5))
+    return {
+        name: 1e9 * med / evals / (1 if name == "one lane" else lanes)
+        for name, (_, med, _) in timed.items()
+    }
+
+
+def bench_field(reps, smoke, cases=(0, 1), lanes=16):
+    """The interaction `g(t, y)` alone (the Lawson solvers' term, one stage's
+    work), evaluated `evals` times in a `fori_loop` for 16 lanes: vmapped,
+    mapped (`lax.map`) and for one lane; nanoseconds per lane-evaluation.
+    It isolates what the batched step's arithmetic gains from the lane axis,
+    without the solve's waiting or sampling."""
+    evals = 50 if smoke else 2000
+    rows = []
+    for i, (name, (make, F0, _)) in enumerate(CASES.items()):
+        if i not in cases:
+            continue
+        ns = _field_case(make(), F0, evals, lanes, reps)
+        rows.append({"case": name, "lanes": lanes, "evals": evals, "ns_per_lane_eval": ns})
+        print(f"{name}: interaction, ns per lane-evaluation: "
+              + ", ".join(f"{k} {v:.0f}" for k, v in ns.items()),
               file=sys.stderr, flush=True)  # fmt: skip
     return rows
 
@@ -242,7 +320,11 @@ def _commit():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="tiny, fast version (tests)")
-    ap.add_argument("--parts", default="lanes,studies", help="lanes, studies or both")
+    ap.add_argument(
+        "--parts",
+        default="lanes,studies,field",
+        help="comma-separated: lanes, studies, field",
+    )
     ap.add_argument("--lanes", default="1,4,16,64", help="lane counts")
     ap.add_argument("--reps", type=int, default=3, help="timed runs after the first")
     ap.add_argument("--trajectories", action="store_true",
@@ -270,6 +352,9 @@ def main(argv=None):
         result["studies"] = bench_studies(reps, args.smoke)
         for k, v in result["studies"].items():
             print(f"{k}: " + ", ".join(f"{m} {x['median_s']:.2f} s" for m, x in v.items()))
+    if "field" in parts:
+        cases = [{"1": 0, "3": 1}[c] for c in args.cases.split(",")]
+        result["field"] = bench_field(reps, args.smoke, cases)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return result
