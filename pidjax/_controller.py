@@ -391,8 +391,10 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         """Rule 3: a step that opened a contact and ended further than
         `deep_entries` entry steps past its onset is rejected, whatever the
         error estimate said (high-order stages can all miss a contact that
-        only the last one sees)."""
-        return x.onset & (t1 - x.t_x > self.deep_entries * kappa_in * x.tc_x)
+        only the last one sees). A touch that round-off opens and closes
+        within the resting floor (`_resting_crossing`) is no onset to resolve."""
+        deep = t1 - x.t_x > self.deep_entries * kappa_in * x.tc_x
+        return x.onset & ~self._resting_crossing(x) & deep
 
     def _learn_fractions(self, state, inv, x):
         """Entry and exit steps learn their size: after each step that opened
@@ -441,6 +443,15 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         step's size again."""
         free_next = keep & jnp.all(gn > self.overlap_floor) & (tn >= self.t_pulse)
         return jnp.where(free_next, jnp.maximum(dt, self.free_factormax * h), dt)
+
+    def _resting_crossing(self, x):
+        """Crossings between two gaps both within `overlap_floor` of zero: a
+        resting touch opened or closed by round-off (granules placed
+        touching, whose gaps come out at +-1e-17 m, push each other apart at
+        1e-15 m/s). Resolving them as impacts took a 10 s run of 8 touching
+        granules at rest from 99 steps to 152 447, nearly all rejected."""
+        floor = self.overlap_floor
+        return (jnp.abs(x.g0) < floor) & (jnp.abs(x.g1) < floor)
 
     def _resting(self, gn, rn, dt):
         """Resting touches: overlap or gap below `overlap_floor` that would

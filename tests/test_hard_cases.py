@@ -254,6 +254,27 @@ def test_eight_stack_all_contacts_at_once():
     assert np.all(np.abs(np.asarray(sol.velocities[-1])).max(axis=1) > 0.05)
 
 
+@slow
+def test_touching_stack_at_rest_is_not_resolved_as_impacts():
+    # The 8 granules of layout="touching" start at rest in 13 touching pairs,
+    # their gaps +-7e-18 m by round-off, 3.5-5 mm from the side walls. At
+    # 5 kN the PS swings at most 2.55 mm (closed form), so nothing loads a
+    # contact: the granules stay at rest and the PS is the bare oscillator.
+    # This F0 (member 6 of a 1e-4 ensemble) took 1 909 steps, 1 817 of them
+    # rejected, when round-off touches were resolved as impacts.
+    scene = pidjax.paper_scene(8, 1, layout="touching")
+    p, R = np.asarray(scene.positions), float(scene.radii[0])
+    dist = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(8, 1)]
+    assert np.sum(np.abs(dist - 2 * R) < 1e-15) == 13
+    assert 5e3 * first_peak()[1] < np.min(p[:, 0] - R)
+    F0 = 5000.6520000225655
+    sol, _ = run(scene, F0=F0, t_end=2.0)
+    z_ref, _ = half_sine_response(np.asarray(sol.ts), M_PS, F0=F0)
+    np.testing.assert_allclose(sol.z, z_ref, rtol=0, atol=1e-9 * np.abs(z_ref).max())
+    assert np.abs(np.asarray(sol.velocities)).max() < 1e-9
+    assert int(sol.stats.steps) < 300 and int(sol.stats.rejected_steps) < 30
+
+
 def test_squeezed_granule_between_wall_and_two_granules():
     # Granule 0 against the left wall, granules 1 and 2 touching it at +-60
     # degrees: three contacts closed at t = 0 and loaded together by the pulse.
