@@ -19,6 +19,9 @@ ensemble of the 3-granule stack at 5 kN over 2 s (`pidjax.metrics_ensemble`),
 each in both modes. These run on older pidjax trees too (explicit modes
 only), for before / after timings.
 
+`--cpu-devices 2` splits the CPU into two JAX devices and adds both modes
+split over them (`run_lanes(n_devices=2)`) to every round.
+
 The vector field (`--parts field`): the interaction alone, 2000 evaluations
 in a loop for 16 lanes, vmapped, mapped and one lane, in ns per
 lane-evaluation: what the lane axis gains the arithmetic of a step.
@@ -32,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -39,7 +43,24 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+
+def _cpu_devices(argv):
+    """`--cpu-devices N` of the command line, read before JAX starts."""
+    for i, a in enumerate(argv):
+        if a == "--cpu-devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--cpu-devices="):
+            return int(a.split("=", 1)[1])
+    return 1
+
+
+if _cpu_devices(sys.argv) > 1:  # must precede JAX's start
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + f" --xla_force_host_platform_device_count={_cpu_devices(sys.argv)}"
+    )
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -55,6 +76,14 @@ CASES = {
     "3-granule stack (5 kN, 2 s)": (lambda: pidjax.paper_scene(3, 1), 5e3, 2.0),
 }
 JITTER = 1e-4
+# The batch modes timed: (mode, devices); with more than one device (e.g.
+# `--cpu-devices 2`), both modes split over all of them as well.
+CONTENDERS = {"map": ("map", 1), "vmap": ("vmap", 1)}
+if jax.local_device_count() > 1:
+    _n = jax.local_device_count()
+    CONTENDERS.update(
+        {f"map, {_n} devices": ("map", _n), f"vmap, {_n} devices": ("vmap", _n)}
+    )
 F0_FIG3 = [10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4]
 
 
@@ -160,16 +189,17 @@ def bench_lanes(lane_counts, reps, smoke, trajectories, cases=(0, 1)):
         for n in lane_counts:
             stacked = pidjax.stack_scenes([scene] * n)
             F0s = _F0s(F0, n)
-            boxes = {mode: {} for mode in ("map", "vmap")}
+            boxes = {name: {} for name in CONTENDERS}
             fns = {}
-            for mode, box in boxes.items():
+            for name_, (mode, n_dev) in CONTENDERS.items():
 
-                def run(stacked=stacked, F0s=F0s, mode=mode, box=box, t_end=t_end):
+                def run(stacked=stacked, F0s=F0s, mode=mode, n_dev=n_dev,
+                        box=boxes[name_], t_end=t_end):  # fmt: skip
                     box["out"] = pidjax.run_lanes(
-                        stacked, F0s, t_end=t_end, fs=FS, mode=mode
+                        stacked, F0s, t_end=t_end, fs=FS, mode=mode, n_devices=n_dev
                     )
 
-                fns[mode] = run
+                fns[name_] = run
             if n == n_loop:  # the loop of single runs, in the same rounds
                 boxes["loop"] = {}
 
@@ -178,7 +208,7 @@ def bench_lanes(lane_counts, reps, smoke, trajectories, cases=(0, 1)):
 
                 fns["loop"] = loop
             timed = _interleaved(fns, reps)
-            for mode in ("map", "vmap"):
+            for mode in CONTENDERS:
                 first, med, times = timed[mode]
                 out = boxes[mode]["out"]
                 res["modes"].setdefault(mode, {})[n] = {
@@ -190,7 +220,7 @@ def bench_lanes(lane_counts, reps, smoke, trajectories, cases=(0, 1)):
                 if n == n_loop:
                     outs[mode] = out
                 print(
-                    f"{name}: {n:3d} lanes {mode:4s}: {n / med:8.2f} lanes/s "
+                    f"{name}: {n:3d} lanes {mode:14s}: {n / med:8.2f} lanes/s "
                     f"(median {med:.3f} s; first call {first:.1f} s)",
                     file=sys.stderr, flush=True,
                 )  # fmt: skip
@@ -291,19 +321,24 @@ def bench_field(reps, smoke, cases=(0, 1), lanes=16):
 
 
 def _table(rows):
-    lines = ["| case | lanes | map [lanes/s] | vmap [lanes/s] | vmap / map | "
-             "best / simulate loop |", "|---|---|---|---|---|---|"]  # fmt: skip
+    extra = [c for c in CONTENDERS if c not in ("map", "vmap")]
+    head = "| case | lanes | map [lanes/s] | vmap [lanes/s] | vmap / map | "
+    head += "".join(f"{c} [lanes/s] | " for c in extra) + "best / simulate loop |"
+    lines = [head, "|---" * (6 + len(extra)) + "|"]
     for r in rows:
         loop = r["loop"]["lanes_per_s"]
         for n, m in r["modes"]["map"].items():
             v = r["modes"]["vmap"][n]
-            best = max(m["lanes_per_s"], v["lanes_per_s"])
+            others = [r["modes"][c][n]["lanes_per_s"] for c in extra]
+            best = max([m["lanes_per_s"], v["lanes_per_s"], *others])
             lines.append(
                 f"| {r['case']} | {n} | {m['lanes_per_s']:.2f} | {v['lanes_per_s']:.2f} | "
-                f"{v['lanes_per_s'] / m['lanes_per_s']:.2f} | {best / loop:.2f} |"
+                f"{v['lanes_per_s'] / m['lanes_per_s']:.2f} | "
+                + "".join(f"{x:.2f} | " for x in others)
+                + f"{best / loop:.2f} |"
             )
         lines.append(f"| {r['case']} | loop of {r['loop']['lanes']} `simulate` | "
-                     f"{loop:.2f} lanes/s | | | |")  # fmt: skip
+                     f"{loop:.2f} lanes/s |" + " |" * (3 + len(extra)))  # fmt: skip
     return "\n".join(lines)
 
 
@@ -331,6 +366,8 @@ def main(argv=None):
                     help="compare 4 vmapped trajectories with simulate")  # fmt: skip
     ap.add_argument("--cases", default="1,3", help="granule counts: 1, 3 or both")
     ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--cpu-devices", type=int, default=1,
+                    help="JAX devices to split the CPU into")  # fmt: skip
     args = ap.parse_args(argv)
     # --smoke: 4 lanes, which the studies (4-lane chunks, 4 members) reuse compiled.
     lane_counts = [4] if args.smoke else [int(x) for x in args.lanes.split(",")]

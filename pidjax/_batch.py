@@ -37,7 +37,9 @@ of several inputs and report standard errors.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import weakref
 
 import equinox as eqx
 import jax
@@ -136,6 +138,8 @@ def _runner(
 
 
 MODES = ("map", "vmap", "auto")
+# Runners (`_runner`) already traced, so that threads may call them at once.
+_TRACED = weakref.WeakSet()
 
 
 def pick_mode(mode: str = "auto", lanes_per_device: int = 1, platform: str | None = None):
@@ -227,17 +231,30 @@ def _run_on_devices(scenes, F0s, n_dev, mode, config, t_end, n_samples) -> dict:
         jnp.asarray(dtmin, f),
     )
     # Each device gets its own loop: its slice of lanes is committed to it and
-    # the same jitted function is dispatched there (asynchronously, so devices
-    # run concurrently). Every device runs the identical program, so results
+    # the same jitted function is called there, from a thread of its own, so
+    # that devices run concurrently. Every device runs the identical program, so results
     # do not depend on the device count. (An SPMD shard_map of the same loop
     # compiled to a different program, whose round-off the chaotic dynamics
     # amplified: not identical to one device.)
-    parts = []
-    for k, dev in enumerate(jax.local_devices()[:n_dev]):
+    devices = jax.local_devices()[:n_dev]
+    args = []
+    for k, dev in enumerate(devices):
         sl = slice(k * per, (k + 1) * per)
         local = jtu.tree_map(lambda x, sl=sl: x[sl], scenes)
-        args = jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev)
-        parts.append(run(*args))
+        args.append(jax.device_put((local, jnp.asarray(F0s[sl], f), *shared), dev))
+    if n_dev == 1:
+        parts = [run(*args[0])]
+    else:
+        # One thread per device: XLA's CPU client runs a program this small
+        # inline, on the calling thread, so calls dispatched from one thread
+        # run one after another (measured: 2 devices, 16 lanes, CPU time =
+        # wall time). Traced once first: first calls racing in two threads
+        # would each trace.
+        if run not in _TRACED:
+            run.lower(*args[0])
+            _TRACED.add(run)
+        with concurrent.futures.ThreadPoolExecutor(n_dev) as pool:
+            parts = list(pool.map(lambda a: jax.block_until_ready(run(*a)), args))
     return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
 
 
