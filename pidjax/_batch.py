@@ -232,8 +232,8 @@ def _run_on_devices(scenes, F0s, n_dev, mode, config, t_end, n_samples) -> dict:
     )
     # Each device gets its own loop: its slice of lanes is committed to it and
     # the same jitted function is called there, from a thread of its own, so
-    # that devices run concurrently. Every device runs the identical program, so results
-    # do not depend on the device count. (An SPMD shard_map of the same loop
+    # that devices run concurrently. Every device runs the identical program,
+    # so results do not depend on the device count. (An SPMD shard_map of the same loop
     # compiled to a different program, whose round-off the chaotic dynamics
     # amplified: not identical to one device.)
     devices = jax.local_devices()[:n_dev]

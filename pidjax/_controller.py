@@ -448,8 +448,8 @@ class ContactAwareController(diffrax.AbstractAdaptiveStepSizeController):
         """Crossings between two gaps both within `overlap_floor` of zero: a
         resting touch opened or closed by round-off (granules placed
         touching, whose gaps come out at +-1e-17 m, push each other apart at
-        1e-15 m/s). Resolving them as impacts took a 10 s run of 8 touching
-        granules at rest from 99 steps to 152 447, nearly all rejected."""
+        1e-15 m/s). Resolved as impacts, they cost a 10 s run of 8 touching
+        granules at rest 152 447 steps, nearly all rejected (168 without)."""
         floor = self.overlap_floor
         return (jnp.abs(x.g0) < floor) & (jnp.abs(x.g1) < floor)
 
