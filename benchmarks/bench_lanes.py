@@ -7,8 +7,8 @@ a relative +-1e-4 (uniform, seeded), both modes in one process, medians of
 `--reps` runs after the compiling one, taken in rounds that run every
 contender in turn (so that the machine's drifting speed touches them
 alike). The loop of single runs (16 lanes: `simulate` then `metrics`, each
-lane's numbers read back) runs in the 16-lane rounds. For 16 lanes the measures of
-each mode are compared with the loop's (largest relative difference over
+lane's numbers read back) runs in the 16-lane rounds. For 16 lanes the
+measures of each mode are compared with the loop's (largest relative difference over
 `pidjax.metrics` keys), and with `--trajectories` 4 vmapped lanes'
 trajectories (the batched solve `run_lanes` uses) with single `simulate`
 runs.
@@ -85,18 +85,6 @@ if jax.local_device_count() > 1:
         {f"map, {_n} devices": ("map", _n), f"vmap, {_n} devices": ("vmap", _n)}
     )
 F0_FIG3 = [10, 50, 100, 500, 1e3, 2.5e3, 5e3, 7.5e3, 1e4]
-
-
-def _median_time(f, reps):
-    t = time.perf_counter()
-    f()
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return first, statistics.median(times), times
 
 
 def _interleaved(fns, reps):
