@@ -257,7 +257,7 @@ def test_eight_stack_all_contacts_at_once():
 @slow
 def test_touching_stack_at_rest_is_not_resolved_as_impacts():
     # The 8 granules of layout="touching" start at rest in 13 touching pairs,
-    # their gaps +-7e-18 m by round-off, 3.5-5 mm from the side walls. At
+    # their gaps +-7e-18 m by round-off, at least 5 mm from the side walls. At
     # 5 kN the PS swings at most 2.55 mm (closed form), so nothing loads a
     # contact: the granules stay at rest and the PS is the bare oscillator.
     # This F0 (member 6 of a 1e-4 ensemble) took 1 909 steps, 1 817 of them
